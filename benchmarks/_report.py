@@ -1,0 +1,34 @@
+"""Append one measured row to BENCHMARKS.md (shared by every benchmark)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+from pathlib import Path
+
+BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def append_row(section: str, header: list[str], row: list[str], command: str) -> None:
+    """Append ``row`` under ``## section`` (created with ``header`` if missing)."""
+    text = BENCHMARKS_MD.read_text() if BENCHMARKS_MD.exists() else "# Benchmarks\n"
+    title = f"## {section}"
+    stamp = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+    line = "| " + " | ".join([stamp, *row]) + " |"
+    if title not in text:
+        text = text.rstrip() + (
+            f"\n\n{title}\n\nCommand: `{command}`\n\n"
+            + "| " + " | ".join(["date", *header]) + " |\n"
+            + "|" + "---|" * (len(header) + 1) + "\n")
+        text += line + "\n"
+    else:
+        head, rest = text.split(title, 1)
+        nxt = rest.find("\n## ")
+        body, tail = (rest, "") if nxt < 0 else (rest[:nxt], rest[nxt:])
+        text = head + title + body.rstrip() + "\n" + line + "\n" + tail
+    BENCHMARKS_MD.write_text(text)

@@ -1,0 +1,61 @@
+"""The paper's reward, Equation 1: goal term + collision term + rotation term.
+
+- goal (Eq. 2): ``goal_reward`` on the step a robot comes within ``goal_radius_m`` of its goal,
+  otherwise ``progress_weight`` times the distance gained toward the goal in this step (metres;
+  negative when moving away).
+- collision (Eq. 3): ``collision_reward`` on the step a robot touches another robot, a wall or
+  an obstacle.
+- rotation (Eq. 4): ``-rotation_weight * |omega|`` (rad/s), applied only when
+  ``|omega| > rotation_threshold`` (0 reproduces the paper; Long et al. 2018 use 0.7).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from envsim import constants as C
+
+TERMS = ("goal", "collision", "rotation")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward weights. The defaults are the paper's."""
+
+    goal_reward: float = C.GOAL_REWARD
+    goal_radius_m: float = C.GOAL_RADIUS_M
+    progress_weight: float = 1.0
+    collision_reward: float = C.COLLISION_REWARD
+    rotation_weight: float = 1.0
+    rotation_threshold: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"reward.{f.name}={v!r} must be a finite number")
+        if not 0.01 <= self.goal_radius_m <= 2.0:
+            raise ValueError(
+                f"reward.goal_radius_m={self.goal_radius_m!r} is out of range; allowed 0.01..2 m")
+        if self.rotation_threshold < 0:
+            raise ValueError(
+                f"reward.rotation_threshold={self.rotation_threshold!r} must be >= 0 rad/s")
+
+
+def reward_terms(
+    cfg: RewardConfig,
+    progress_m: np.ndarray,
+    reached: np.ndarray,
+    collided: np.ndarray,
+    omega: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """Each term of Equation 1 per robot, float32. ``reward = sum(terms.values())``."""
+    goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m)
+    collision = np.where(collided, cfg.collision_reward, 0.0)
+    w = np.abs(omega)
+    rotation = np.where(w > cfg.rotation_threshold, -cfg.rotation_weight * w, 0.0)
+    return {k: v.astype(np.float32) for k, v in
+            (("goal", goal), ("collision", collision), ("rotation", rotation))}

@@ -1,0 +1,381 @@
+"""The batched multi-robot env: arrays shaped (n_agents, ...) in and out.
+
+This is what rollout actors step. :func:`envsim.make_env` wraps it as a PettingZoo
+``ParallelEnv`` (see ``envsim/parallel.py``); both share one implementation.
+
+Kinematics are a unicycle integrated exactly (arcs, not Euler steps) at ``dt_s / substeps``;
+after every substep MuJoCo's collision detection (``mj_kinematics`` + ``mj_collision``) is
+asked for contacts, so a collision is detected within one substep (2.5 cm at 1 m/s) of the
+geometric contact distance and the robot stops there. A robot that reaches its goal or
+collides leaves the episode and is parked far outside the arena, where no camera sees it and it
+touches nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+
+from envsim import constants as C
+from envsim import gl
+from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
+from envsim.reward import TERMS, RewardConfig, reward_terms
+from envsim.scenario import ScenarioSpec, build_scenario
+from envsim.world import TOP_VIEW_PX, agent_name, build_mjcf, wrap_angle
+
+ACTION_LOW = np.array([C.LINEAR_VEL_MIN, -C.ANGULAR_VEL_MAX], dtype=np.float32)
+ACTION_HIGH = np.array([C.LINEAR_VEL_MAX, C.ANGULAR_VEL_MAX], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything about the env except the scene. Defaults reproduce the paper."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    max_steps: int = C.MAX_STEPS
+    dt_s: float = C.CONTROL_DT_S
+    substeps: int = C.PHYSICS_SUBSTEPS
+    collision_ends: Literal["episode", "agent"] = "episode"
+    """"episode": any collision ends the episode for everyone (the paper; robots that did not
+    collide are truncated). "agent": only the robots that collided leave."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
+                or not 1 <= self.max_steps <= 1_000_000:
+            raise ValueError(f"max_steps={self.max_steps!r} is out of range; allowed 1..1000000")
+        if not 0.001 <= self.dt_s <= 1.0:
+            raise ValueError(f"dt_s={self.dt_s!r} is out of range; allowed 0.001..1 s")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) \
+                or not 1 <= self.substeps <= 100:
+            raise ValueError(f"substeps={self.substeps!r} is out of range; allowed 1..100")
+        if self.collision_ends not in ("episode", "agent"):
+            raise ValueError(
+                f"collision_ends={self.collision_ends!r}; allowed 'episode' or 'agent'")
+
+    @classmethod
+    def from_flat(cls, **kw: Any) -> EnvConfig:
+        """Build from flat keyword overrides (``max_steps=500, progress_weight=2.5, ...``)."""
+        cfg, rest = split_overrides(kw)
+        if rest:
+            raise ValueError(f"unknown env option(s) {sorted(rest)}; allowed: {allowed_keys()}")
+        return cfg
+
+
+_CAMERA_KEYS = {f.name for f in fields(CameraConfig)}
+_REWARD_KEYS = {f.name for f in fields(RewardConfig)}
+_ENV_KEYS = {f.name for f in fields(EnvConfig)} - {"camera", "reward"}
+
+
+def allowed_keys() -> str:
+    return ", ".join(sorted(_CAMERA_KEYS | _REWARD_KEYS | _ENV_KEYS | {"config"}))
+
+
+def split_overrides(kw: dict[str, Any]) -> tuple[EnvConfig, dict[str, Any]]:
+    """Split flat overrides into an :class:`EnvConfig` and the rest (scenario options)."""
+    kw = dict(kw)
+    base = kw.pop("config", None) or EnvConfig()
+    cam = {k: kw.pop(k) for k in list(kw) if k in _CAMERA_KEYS}
+    rew = {k: kw.pop(k) for k in list(kw) if k in _REWARD_KEYS}
+    env = {k: kw.pop(k) for k in list(kw) if k in _ENV_KEYS}
+    if "camera" in kw:
+        base = replace(base, camera=kw.pop("camera"))
+    if "reward" in kw:
+        base = replace(base, reward=kw.pop("reward"))
+    cfg = replace(base, camera=replace(base.camera, **cam), reward=replace(base.reward, **rew),
+                  **env)
+    return cfg, kw
+
+
+@dataclass
+class BatchObs:
+    """Observations of every robot; fresh arrays on every call."""
+
+    depth_mm: np.ndarray  # (n, history, H, W) uint16, newest frame last
+    velocity: np.ndarray  # (n, 2) float32, the previous [linear m/s, angular rad/s]
+    goal: np.ndarray  # (n, 2) float32, [distance m, bearing rad] in the robot frame
+
+
+@dataclass
+class StepOut:
+    """What one :meth:`SwarmEnv.step` returns; rows of inactive robots are zero / False."""
+
+    obs: BatchObs
+    active: np.ndarray  # (n,) bool, robots that acted in this step
+    reward: np.ndarray  # (n,) float32
+    terminated: np.ndarray  # (n,) bool
+    truncated: np.ndarray  # (n,) bool
+    reached_goal: np.ndarray  # (n,) bool
+    collided: np.ndarray  # (n,) bool
+    terms: dict[str, np.ndarray]  # TERMS -> (n,) float32; their sum is reward
+
+
+class SwarmEnv:
+    """N unicycle robots with depth cameras in a MuJoCo scene, stepped as arrays.
+
+    Args:
+        scenario: a built-in name (``"square"``, ``"circle"``, ``"random"``), a TOML path or a
+            :class:`ScenarioSpec`.
+        config: env settings (:class:`EnvConfig`).
+        seed: seeds the episode sampler; ``reset(seed=...)`` reseeds.
+        overrides: flat :class:`EnvConfig` / camera / reward fields (``max_steps=500``,
+            ``progress_weight=2.5``) applied on top of ``config``, and generator options for a
+            built-in scenario (``n_robots``, ``jitter``).
+    """
+
+    def __init__(
+        self,
+        scenario: str | ScenarioSpec = "square",
+        config: EnvConfig | None = None,
+        seed: int | None = None,
+        **overrides: Any,
+    ):
+        self.config, scenario_kwargs = split_overrides({**overrides, "config": config})
+        self.spec: ScenarioSpec = build_scenario(scenario, **scenario_kwargs)
+        self.n_agents = self.spec.n_robots
+        self.agents = [agent_name(i) for i in range(self.n_agents)]
+        cam = self.config.camera
+        self.depth_spec: DepthSpec = cam.spec
+        self.dt = float(self.config.dt_s)
+        self.max_steps = self.config.max_steps
+        cols, rows = tile_grid(self.n_agents, cam.render_width, cam.render_height)
+        xml = build_mjcf(
+            self.spec, hfov_deg=cam.hfov_deg, width=cam.width, height=cam.height,
+            near_m=cam.near_m, far_m=cam.far_m,
+            offscreen_width=max(cols * cam.render_width, TOP_VIEW_PX),
+            offscreen_height=max(rows * cam.render_height, TOP_VIEW_PX),
+            timestep_s=self.dt / self.config.substeps)
+        self.mjcf = xml
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        obj = mujoco.mjtObj
+        self._qadr = np.array([[m.jnt_qposadr[mujoco.mj_name2id(m, obj.mjOBJ_JOINT, f"{a}/{j}")]
+                                for j in ("x", "y", "yaw")] for a in self.agents])
+        self._geom = np.array([mujoco.mj_name2id(m, obj.mjOBJ_GEOM, f"{a}/body")
+                               for a in self.agents])
+        self._geom_to_agent = np.full(m.ngeom, -1, dtype=np.int64)
+        self._geom_to_agent[self._geom] = np.arange(self.n_agents)
+        self._cam_ids = [mujoco.mj_name2id(m, obj.mjOBJ_CAMERA, f"{a}/depth") for a in self.agents]
+        self._goal_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{a}/goal") for a in self.agents]
+        self._cameras: DepthCameras | None = None  # GL is created lazily, in the rendering process
+        self._top: _TopView | None = None
+        self._rng = np.random.default_rng(seed)
+        n, h = self.n_agents, cam.history
+        self._hist = np.zeros((n, h, cam.height, cam.width), dtype=np.uint16)
+        self._frame = np.zeros((n, cam.height, cam.width), dtype=np.uint16)
+        self._pose = np.zeros((n, 3))
+        self.goals = np.zeros((n, 2))
+        self._vel = np.zeros((n, 2), dtype=np.float32)
+        self.alive = np.zeros(n, dtype=bool)
+        self.step_count = 0
+        self._needs_reset = True
+
+    @classmethod
+    def from_overrides(cls, scenario: str | ScenarioSpec = "square", seed: int | None = None,
+                       **overrides: Any) -> SwarmEnv:
+        """Flat overrides: env/camera/reward fields go to :class:`EnvConfig`, the rest to the
+        scenario generator."""
+        return cls(scenario, None, seed=seed, **overrides)
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def done(self) -> bool:
+        """True when no robot is left in the episode; call :meth:`reset`."""
+        return self._needs_reset
+
+    def reset(self, seed: int | None = None) -> BatchObs:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        starts, goals = self.spec.sample(self._rng)
+        self._pose[:] = starts
+        self._pose[:, 2] = wrap_angle(self._pose[:, 2])
+        self.goals[:] = goals
+        self._vel[:] = 0.0
+        self.alive[:] = True
+        self.step_count = 0
+        self._needs_reset = False
+        self.model.site_pos[self._goal_sites, :2] = goals
+        self._write_poses()
+        mujoco.mj_kinematics(self.model, self.data)
+        self._render(np.ones(self.n_agents, dtype=bool))
+        self._hist[:] = self._frame[:, None]
+        return self._obs()
+
+    def step(self, actions: np.ndarray) -> StepOut:
+        if self._needs_reset:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        act = self.check_actions(actions)
+        cfg = self.config
+        n = self.n_agents
+        active = self.alive.copy()
+        v = np.where(active, act[:, 0], 0.0)
+        w = np.where(active, act[:, 1], 0.0)
+        d_prev = self._goal_dist()
+        reached = np.zeros(n, dtype=bool)
+        collided = np.zeros(n, dtype=bool)
+        h = self.dt / cfg.substeps
+        r_goal = cfg.reward.goal_radius_m
+        for _ in range(cfg.substeps):
+            moving = active & ~reached & ~collided
+            if not moving.any():
+                break
+            self._pose[moving] = _unicycle(self._pose[moving], v[moving], w[moving], h)
+            self._write_poses()
+            mujoco.mj_kinematics(self.model, self.data)
+            mujoco.mj_collision(self.model, self.data)
+            collided |= self._contacts() & moving
+            reached |= (self._goal_dist() < r_goal) & moving & ~collided
+        progress = d_prev - self._goal_dist()
+        terms = reward_terms(cfg.reward, progress, reached, collided, w)
+        for t in TERMS:
+            terms[t][~active] = 0.0
+        reward = terms["goal"] + terms["collision"] + terms["rotation"]
+        self._vel[active, 0] = v[active]
+        self._vel[active, 1] = w[active]
+        self.step_count += 1
+        terminated = (reached | collided) & active
+        truncated = np.zeros(n, dtype=bool)
+        if cfg.collision_ends == "episode" and collided.any():
+            truncated = active & ~terminated
+        if self.step_count >= self.max_steps:
+            truncated |= active & ~terminated
+        # Everyone who acted sees the world after the step, including robots that just left.
+        self._write_poses()
+        mujoco.mj_kinematics(self.model, self.data)
+        self._render(active)
+        self._hist[active, :-1] = self._hist[active, 1:]
+        self._hist[active, -1] = self._frame[active]
+        obs = self._obs()
+        self.alive &= ~(terminated | truncated)
+        self._write_poses()
+        if not self.alive.any():
+            self._needs_reset = True
+        return StepOut(obs, active, reward.astype(np.float32), terminated, truncated,
+                       reached & active, collided & active, terms)
+
+    def check_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Validate shape and finiteness, clip to the action box; return float64 (n, 2)."""
+        a = np.asarray(actions)
+        if a.shape != (self.n_agents, 2):
+            raise ValueError(
+                f"actions must have shape ({self.n_agents}, 2) [linear m/s, angular rad/s]; "
+                f"got {a.shape}")
+        if not np.issubdtype(a.dtype, np.number):
+            raise ValueError(f"actions must be numbers; got dtype {a.dtype}")
+        a = a.astype(np.float64)
+        bad = ~np.isfinite(a) & self.alive[:, None]
+        if bad.any():
+            rows = sorted(set(np.nonzero(bad)[0].tolist()))
+            raise ValueError(f"actions contain NaN or inf for robot(s) {rows}: {a[rows].tolist()}")
+        a = np.nan_to_num(a)
+        return np.clip(a, ACTION_LOW, ACTION_HIGH)
+
+    def poses(self) -> np.ndarray:
+        """(n, 3) float64 [x m, y m, heading rad]; robots that left keep their last pose."""
+        return self._pose.copy()
+
+    def render(self) -> np.ndarray:
+        """Top-down RGB picture of the arena, (480, 480, 3) uint8."""
+        mujoco.mj_camlight(self.model, self.data)
+        if self._top is None:
+            self._top = _TopView(self.model)
+        return self._top.render(self.data)
+
+    def close(self) -> None:
+        if self._cameras is not None:
+            self._cameras.close()
+            self._cameras = None
+        if self._top is not None:
+            self._top.close()
+            self._top = None
+
+    # ------------------------------------------------------------------ internals
+
+    def _write_poses(self) -> None:
+        q = self.data.qpos
+        pose = self._pose.copy()
+        gone = ~self.alive
+        # Robots that left the episode are parked 3 m apart far outside the arena.
+        far = 2.0 * self.spec.arena_side_m + self.config.camera.max_range_m
+        idx = np.nonzero(gone)[0]
+        pose[idx, 0] = far + 3.0 * idx
+        pose[idx, 1] = far
+        q[self._qadr[:, 0]] = pose[:, 0]
+        q[self._qadr[:, 1]] = pose[:, 1]
+        q[self._qadr[:, 2]] = pose[:, 2]
+
+    def _contacts(self) -> np.ndarray:
+        hit = np.zeros(self.n_agents, dtype=bool)
+        con = self.data.contact
+        nc = self.data.ncon
+        if nc:
+            g = np.concatenate([con.geom1[:nc], con.geom2[:nc]])
+            a = self._geom_to_agent[g]
+            hit[a[a >= 0]] = True
+        return hit
+
+    def _goal_dist(self) -> np.ndarray:
+        return np.hypot(*(self.goals - self._pose[:, :2]).T)
+
+    def _render(self, which: np.ndarray) -> None:
+        mujoco.mj_camlight(self.model, self.data)  # camera poses; mj_kinematics skips them
+        if self._cameras is None:
+            self._cameras = DepthCameras(self.model, self._cam_ids, self.config.camera)
+        self._cameras.render_mm(self.data, out=self._frame, which=which)
+
+    def _obs(self) -> BatchObs:
+        d = self.goals - self._pose[:, :2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - self._pose[:, 2])
+        goal = np.stack([dist, bearing], axis=1).astype(np.float32)
+        return BatchObs(self._hist.copy(), self._vel.copy(), goal)
+
+
+def _unicycle(pose: np.ndarray, v: np.ndarray, w: np.ndarray, h: float) -> np.ndarray:
+    """Exact unicycle motion over ``h`` seconds at constant (v, w)."""
+    x, y, th = pose.T
+    th1 = th + w * h
+    small = np.abs(w) < 1e-9
+    ws = np.where(small, 1.0, w)
+    dx = np.where(small, v * h * np.cos(th), v / ws * (np.sin(th1) - np.sin(th)))
+    dy = np.where(small, v * h * np.sin(th), -v / ws * (np.cos(th1) - np.cos(th)))
+    return np.stack([x + dx, y + dy, wrap_angle(th1)], axis=1)
+
+
+class _TopView:
+    """Orthographic RGB view from the model's ``top`` camera, goals and headings shown."""
+
+    def __init__(self, model: mujoco.MjModel):
+        gl.context()
+        self._model = model
+        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 4 * model.ngeom))
+        self._opt = mujoco.MjvOption()
+        self._opt.sitegroup[:] = 0
+        self._opt.sitegroup[4] = 1
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
+        self._rect = mujoco.MjrRect(0, 0, TOP_VIEW_PX, TOP_VIEW_PX)
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        gl.context()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        mujoco.mjv_updateScene(self._model, data, self._opt, None, self._cam,
+                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjr_render(self._rect, self._scene, self._con)
+        rgb = np.empty((TOP_VIEW_PX, TOP_VIEW_PX, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._con)
+        return np.ascontiguousarray(rgb[::-1])
+
+    def close(self) -> None:
+        if self._con is not None:
+            gl.context()
+            self._con.free()
+            self._con = None

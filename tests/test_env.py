@@ -1,0 +1,275 @@
+"""The PettingZoo contract, observations, rewards, kinematics and collisions."""
+
+import math
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import envsim
+from envsim import constants as C
+
+
+def test_parallel_api_test():
+    parallel_api_test(envsim.make_env("square", max_steps=60), num_cycles=200)
+
+
+def test_parallel_api_test_per_agent_ending_circle():
+    parallel_api_test(envsim.make_env("circle", n_robots=5, collision_ends="agent",
+                                      max_steps=60), num_cycles=200)
+
+
+def test_parallel_seed_test():
+    parallel_seed_test(lambda: envsim.make_env("square", jitter=True, max_steps=40), num_cycles=40)
+
+
+def test_observations_lie_in_their_spaces_and_are_not_constant():
+    env = envsim.make_env("random", n_robots=4, collision_ends="agent", seed=0)
+    obs, _ = env.reset(seed=3)
+    space = env.observation_space("robot_0")
+    assert env.observation_space("robot_0") is space  # the same object every call
+    seen = []
+    rng = np.random.default_rng(0)
+    for _ in range(80):
+        for a, o in obs.items():
+            assert space.contains(o), a
+            assert o["depth"].dtype == np.float32 and o["depth"].shape == (10, 64, 80)
+        if not env.agents:
+            obs, _ = env.reset()
+        acts = {a: env.action_space(a).sample() for a in env.agents}
+        seen.append(obs[env.agents[0]]["depth"][-1].copy())
+        obs, *_ = env.step(acts if env.agents else {})
+        _ = rng
+    assert np.std(np.stack(seen)) > 0.01
+
+
+def test_consecutive_observations_do_not_share_memory():
+    env = envsim.make_env("square", seed=0)
+    o1, _ = env.reset(seed=0)
+    o2, *_ = env.step({a: np.array([0.5, 0.0], np.float32) for a in env.agents})
+    for a in o2:
+        for k in o1[a]:
+            assert not np.shares_memory(o1[a][k], o2[a][k]), (a, k)
+    before = o1["robot_0"]["depth"].copy()
+    env.step({a: np.array([0.5, 0.0], np.float32) for a in env.agents})
+    np.testing.assert_array_equal(o1["robot_0"]["depth"], before)
+
+
+def test_history_is_newest_last_and_fills_with_the_first_frame():
+    env = envsim.SwarmEnv("square", seed=0)
+    o = env.reset(seed=0)
+    assert all(np.array_equal(o.depth_mm[:, k], o.depth_mm[:, -1]) for k in range(10))
+    frames = [o.depth_mm[:, -1]]
+    for _ in range(12):
+        o = env.step(np.tile([1.0, 0.3], (4, 1))).obs
+        frames.append(o.depth_mm[:, -1])
+    np.testing.assert_array_equal(o.depth_mm, np.stack(frames[-10:], axis=1))
+
+
+def test_same_seed_same_trajectory():
+    def run(seed):
+        env = envsim.SwarmEnv("random", n_robots=4, collision_ends="agent", seed=seed)
+        rng = np.random.default_rng(1)
+        obs = env.reset(seed=seed)
+        traj = [env.poses()]
+        depth = [obs.depth_mm]
+        for _ in range(30):
+            if env.done:
+                env.reset()
+            obs = env.step(rng.uniform([0, -1.5], [1, 1.5], size=(4, 2))).obs
+            traj.append(env.poses())
+            depth.append(obs.depth_mm)
+        return np.stack(traj), np.stack(depth)
+
+    a, b, c = run(7), run(7), run(8)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_driving_straight_and_turning():
+    env = envsim.SwarmEnv("square", seed=0)
+    env.reset(seed=0)
+    p0 = env.poses()
+    steps = round(1.0 / env.dt)
+    for _ in range(steps):  # 1 s at 1 m/s, robots 8 m apart: nobody collides
+        env.step(np.tile([1.0, 0.0], (4, 1)))
+    moved = np.hypot(*(env.poses()[:, :2] - p0[:, :2]).T)
+    np.testing.assert_allclose(moved, 1.0, atol=1e-9)
+    env.reset(seed=0)
+    h0 = env.poses()[:, 2]
+    for _ in range(steps):  # 1 s at pi/2 rad/s in place
+        env.step(np.tile([0.0, math.pi / 2], (4, 1)))
+    turned = (env.poses()[:, 2] - h0 + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(turned, math.pi / 2, atol=1e-9)
+    env.reset(seed=0)  # an arc keeps a constant radius v / w
+    for _ in range(5):
+        env.step(np.tile([0.5, 0.5], (4, 1)))
+    r = 1.0
+    p = env.poses()[2]  # robot_2 starts at (-4, 0) heading 0: circle centre (-4, r)
+    np.testing.assert_allclose(math.hypot(p[0] + 4, p[1] - r), r, atol=1e-9)
+
+
+def test_actions_are_clipped_and_bad_actions_rejected():
+    env = envsim.SwarmEnv("square", seed=0)
+    env.reset(seed=0)
+    out = env.step(np.tile([5.0, 10.0], (4, 1)))
+    np.testing.assert_allclose(out.obs.velocity, np.tile([1.0, math.pi / 2], (4, 1)), atol=1e-6)
+    with pytest.raises(ValueError, match=r"shape \(4, 2\)"):
+        env.step(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([[np.nan, 0], [0, 0], [0, 0], [0, 0]]))
+    pz = envsim.make_env("square", seed=0)
+    pz.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        pz.step({a: np.zeros(3) for a in pz.agents})
+    with pytest.raises(ValueError, match="missing"):
+        pz.step({"robot_0": np.zeros(2)})
+
+
+def test_reward_is_the_sum_of_its_terms():
+    env = envsim.make_env("circle", n_robots=6, collision_ends="agent", rotation_threshold=0.5,
+                          progress_weight=2.5, seed=0)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    n = 0
+    while env.agents and n < 200:
+        _, rew, _, _, infos = env.step({a: rng.uniform([0, -1.5], [1, 1.5]).astype(np.float32)
+                                        for a in env.agents})
+        for a, r in rew.items():
+            i = infos[a]
+            assert r == pytest.approx(i["reward_goal"] + i["reward_collision"]
+                                      + i["reward_rotation"], rel=1e-6, abs=1e-6)
+        n += 1
+
+
+def test_progress_term_is_distance_gained_times_weight():
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, progress_weight=2.5)
+    env.reset(seed=0)
+    d0 = np.hypot(*(env.goals - env.poses()[:, :2]).T)
+    out = env.step(np.tile([0.8, 0.3], (4, 1)))
+    d1 = np.hypot(*(env.goals - env.poses()[:, :2]).T)
+    np.testing.assert_allclose(out.terms["goal"], 2.5 * (d0 - d1), rtol=1e-5)
+    np.testing.assert_allclose(out.terms["rotation"], -0.3, rtol=1e-6)  # paper: -1 * |w|
+
+
+def test_rotation_penalty_threshold():
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, rotation_weight=0.1,
+                                         rotation_threshold=0.7)
+    env.reset(seed=0)
+    out = env.step(np.array([[0, 0.5], [0, -0.69], [0, 0.8], [0, -1.2]]))
+    np.testing.assert_allclose(out.terms["rotation"], [0, 0, -0.08, -0.12], rtol=1e-6)
+
+
+def test_goal_reward_and_termination():
+    env = envsim.make_env("square", seed=0)
+    env.reset(seed=0)
+    sw = env.swarm
+    # Put robot_2 just short of its goal (4, 0), facing it; robot_0 (which starts there) aside.
+    sw._pose[0] = [2.0, 2.0, np.pi]
+    sw._pose[2] = [4.0 - 0.15, 0.0, 0.0]
+    _, rew, term, trunc, infos = env.step({a: np.array([1.0, 0], np.float32) for a in env.agents})
+    assert rew["robot_2"] == pytest.approx(15.0)
+    assert term["robot_2"] and not trunc["robot_2"] and infos["robot_2"]["reached_goal"]
+    assert "robot_2" not in env.agents and len(env.agents) == 3
+    # The robot that left is parked out of everyone's way and never comes back.
+    for _ in range(5):
+        obs, *_ = env.step({a: np.array([0.0, 0], np.float32) for a in env.agents})
+        assert "robot_2" not in obs
+
+
+def test_collision_ends_the_episode_like_the_paper():
+    env = envsim.make_env("square", seed=0)  # collision_ends="episode" is the default
+    env.reset(seed=0)
+    env.swarm._pose[0] = [0.2, 0.0, np.pi]
+    env.swarm._pose[2] = [-0.2, 0.0, 0.0]
+    _, rew, term, trunc, infos = env.step({a: np.array([0.5, 0], np.float32) for a in env.agents})
+    assert term["robot_0"] and term["robot_2"]
+    assert rew["robot_0"] == pytest.approx(-15.0 + 0.025, abs=1e-5)  # stopped after 2 substeps
+    assert infos["robot_0"]["collided"] and infos["robot_2"]["collided"]
+    assert trunc["robot_1"] and trunc["robot_3"] and not term["robot_1"]
+    assert env.agents == []
+
+
+def test_per_agent_collision_ending():
+    env = envsim.make_env("square", seed=0, collision_ends="agent")
+    env.reset(seed=0)
+    env.swarm._pose[0] = [0.2, 0.0, np.pi]
+    env.swarm._pose[2] = [-0.2, 0.0, 0.0]
+    _, _, term, trunc, _ = env.step({a: np.array([0.5, 0], np.float32) for a in env.agents})
+    assert term["robot_0"] and term["robot_2"] and not trunc["robot_1"]
+    assert env.agents == ["robot_1", "robot_3"]
+
+
+def _gap_collides(env, pose_a, pose_b, ia=0, ib=2):
+    env.reset(seed=0)
+    env._pose[ia], env._pose[ib] = pose_a, pose_b
+    return env.step(np.zeros((env.n_agents, 2))).collided[[ia, ib]]
+
+
+def test_robot_robot_collision_begins_at_contact_distance():
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, collision_ends="agent")
+    contact = 2 * C.ROBOT_RADIUS_M
+    assert not _gap_collides(env, [0, 0, 0], [contact + 1e-4, 0, 0]).any()
+    assert _gap_collides(env, [0, 0, 0], [contact - 1e-4, 0, 0]).all()
+    # Driving into each other stops at the substep that first overlaps.
+    env.reset(seed=0)
+    env._pose[0], env._pose[2] = [0.5, 0, np.pi], [-0.5, 0, 0.0]
+    steps = 0
+    while not env.step(np.array([[1.0, 0], [0, 0], [1.0, 0], [0, 0]])).collided[0]:
+        steps += 1
+    gap = abs(env.poses()[0, 0] - env.poses()[2, 0])
+    assert contact - 2 * env.dt / env.config.substeps <= gap < contact
+
+
+def test_robot_wall_collision_begins_at_contact_distance():
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, collision_ends="agent")
+    half = env.spec.arena_side_m / 2
+    r = C.ROBOT_RADIUS_M
+    env.reset(seed=0)
+    env._pose[0] = [half - r - 1e-4, 0, 0]
+    assert not env.step(np.zeros((4, 2))).collided[0]
+    env.reset(seed=0)
+    env._pose[0] = [half - r + 1e-4, 0, 0]
+    assert env.step(np.zeros((4, 2))).collided[0]
+
+
+def test_obstacles_collide_and_are_seen(tmp_path):
+    spec = envsim.ScenarioSpec(
+        "one_box", robots=(envsim.RobotSpec((-3.0, 0.0, 0.0), (3.0, 0.0)),),
+        obstacles=(envsim.BoxObstacle((0.0, 0.0), (0.5, 0.5)),))
+    env = envsim.SwarmEnv(spec, envsim.EnvConfig(), seed=0)
+    obs = env.reset(seed=0)
+    # Camera at x = -3 + 0.182, box face at -0.5: 2.318 m.
+    np.testing.assert_allclose(envsim.depth_mm_to_m(obs.depth_mm[0, -1, 28:36, 38:42]),
+                               3.0 - 0.5 - C.CAMERA_FORWARD_M, atol=0.002)
+    n = 0
+    while not env.done:
+        out = env.step(np.array([[1.0, 0.0]]))
+        n += 1
+    assert out.collided[0]
+    assert env.poses()[0, 0] == pytest.approx(-0.5 - C.ROBOT_RADIUS_M, abs=0.03)
+
+
+def test_truncation_at_max_steps():
+    env = envsim.make_env("square", max_steps=5, seed=0)
+    env.reset(seed=0)
+    for _k in range(5):
+        _, _, term, trunc, _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert all(trunc.values()) and not any(term.values()) and env.agents == []
+
+
+def test_render_top_view_shows_robots_and_poses_contract():
+    env = envsim.make_env("square", render_mode="rgb_array", seed=0)
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (480, 480, 3) and img.dtype == np.uint8
+    assert img.std() > 10
+    assert env.poses().shape == (4, 3) and env.dt == pytest.approx(0.1)
+    names = {env.model.camera(i).name for i in range(env.model.ncam)}
+    assert {f"robot_{i}/depth" for i in range(4)} <= names
+    assert all(env.model.body(f"robot_{i}").name == f"robot_{i}" for i in range(4))
+    for kind, count in (("geom", env.model.ngeom), ("body", env.model.nbody),
+                        ("camera", env.model.ncam), ("joint", env.model.njnt)):
+        for i in range(1 if kind == "body" else 0, count):
+            assert getattr(env.model, kind)(i).name, f"unnamed {kind} {i}"
