@@ -73,7 +73,7 @@ def env_step_rate(env: envsim.SwarmEnv, steps: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     args = ap.parse_args()
     for scale, label in ((1, "80x64"), (10, "800x640 -> 80x64")):

@@ -1,0 +1,467 @@
+"""The TrajectoryBatch: one fragment of agent-steps from one actor, and its msgpack wire format.
+
+Rows are the valid agent-steps, ordered slot-major then time (``slot = env_index * n_agents +
+agent_index``). Depth travels once per row as the newest uint16 millimetre frame of the row's
+observation; the learner rebuilds the 10-frame history with :func:`actors.rebuild_history` from
+the frame sequence, the episode starts and the context frames (the older history of each slot
+whose first row is not an episode start). A row needs a bootstrap value when it is not terminal
+and either was truncated or is the last row of its slot in the fragment; ``boot_*`` carry the
+observation after such a row and the acting policy's value of it.
+
+Wire format (version 1), msgpack only, never pickle::
+
+    {"header": {"schema": "depthswarm.TrajectoryBatch", "version": 1, "actor_id": int,
+                "policy_version": int, "n_agents": int, "envs": int, "height": int,
+                "width": int, "history": int,
+                "counts": {"rows": N, "contexts": C, "boots": B, "episodes": E}},
+     "arrays": {name: [dtype str (numpy, explicit byte order), shape list, raw bytes]}}
+
+:meth:`TrajectoryBatch.from_bytes` trusts nothing: every problem (not bytes, not msgpack, wrong
+structure, schema, version, dtype, shape, size, limit, NaN/inf, inconsistent indices, unknown
+keys) raises :class:`BatchFormatError` naming the field and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import msgpack
+import numpy as np
+
+SCHEMA = "depthswarm.TrajectoryBatch"
+VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+
+# Limits a decoder enforces before trusting sizes (generous for real use, small enough that a
+# hostile header cannot make the learner allocate without bound).
+MAX_ROWS = 1_000_000
+MAX_SIDE_PX = 2048
+MAX_HISTORY = 64
+MAX_ENVS = 4096
+MAX_AGENTS = 1024
+MAX_SLOTS = 65_536  # slots travel as uint16
+MAX_WIRE_BYTES = 1 << 30
+MAX_ABS_ID = 1 << 62
+
+HEADER_INTS = ("actor_id", "policy_version", "n_agents", "envs", "height", "width", "history")
+HEADER_KEYS = frozenset(("schema", "version", "counts", *HEADER_INTS))
+COUNT_KEYS = ("rows", "contexts", "boots", "episodes")
+
+# name -> (dtype string, shape template). Symbols: N rows, C contexts, B bootstraps,
+# E finished episodes, H height, W width, K = history - 1.
+ARRAYS: dict[str, tuple[str, tuple[str | int, ...]]] = {
+    # per row
+    "slot": ("<u2", ("N",)),
+    "episode_start": ("|b1", ("N",)),
+    "depth_mm": ("<u2", ("N", "H", "W")),
+    "velocity": ("<f4", ("N", 2)),
+    "goal": ("<f4", ("N", 2)),
+    "pose": ("<f4", ("N", 3)),
+    "action": ("<f4", ("N", 2)),
+    "logp": ("<f4", ("N",)),
+    "value": ("<f4", ("N",)),
+    "reward": ("<f4", ("N",)),
+    "terminated": ("|b1", ("N",)),
+    "truncated": ("|b1", ("N",)),
+    # context: older history frames of slots whose first row is not an episode start
+    "context_slot": ("<u2", ("C",)),
+    "context_mm": ("<u2", ("C", "K", "H", "W")),
+    # bootstrap: the observation after a non-terminal truncated or slot-last row
+    "boot_row": ("<u4", ("B",)),
+    "boot_depth_mm": ("<u2", ("B", "H", "W")),
+    "boot_velocity": ("<f4", ("B", 2)),
+    "boot_goal": ("<f4", ("B", 2)),
+    "boot_value": ("<f4", ("B",)),
+    # episodes (per agent) that finished in this fragment
+    "ep_return": ("<f4", ("E",)),
+    "ep_length": ("<u4", ("E",)),
+    "ep_success": ("|b1", ("E",)),
+    "ep_collision": ("|b1", ("E",)),
+    "ep_mean_speed": ("<f4", ("E",)),
+}
+_COUNT_OF = {"N": "rows", "C": "contexts", "B": "boots", "E": "episodes"}
+
+
+class BatchFormatError(ValueError):
+    """A TrajectoryBatch is malformed; the message names the field and what is allowed."""
+
+
+def slot_first_rows(slot: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows that are the first row of their slot (``slot`` is non-decreasing)."""
+    first = np.ones(len(slot), dtype=bool)
+    first[1:] = slot[1:] != slot[:-1]
+    return first
+
+
+def slot_last_rows(slot: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows that are the last row of their slot (``slot`` is non-decreasing)."""
+    last = np.ones(len(slot), dtype=bool)
+    last[:-1] = slot[1:] != slot[:-1]
+    return last
+
+
+def needs_bootstrap(slot: np.ndarray, terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows that need a bootstrap value.
+
+    A row needs one when it is not terminal and either was truncated or is the last row of its
+    slot in the fragment (the episode goes on in the next fragment). A row both terminated and
+    truncated counts as terminal.
+    """
+    return ~terminated & (truncated | slot_last_rows(slot))
+
+
+@dataclass(eq=False)
+class TrajectoryBatch:
+    """One fragment of agent-steps (see the module docstring for the layout and wire format).
+
+    Arrays have exactly the dtypes and shapes in :data:`ARRAYS`. ``nbytes_wire`` is the size of
+    the last encoding (set by :meth:`to_bytes` and :meth:`from_bytes`), so the learner can report
+    bytes per agent-step.
+    """
+
+    actor_id: int
+    policy_version: int
+    n_agents: int
+    envs: int
+    height: int
+    width: int
+    history: int
+    slot: np.ndarray
+    episode_start: np.ndarray
+    depth_mm: np.ndarray
+    velocity: np.ndarray
+    goal: np.ndarray
+    pose: np.ndarray
+    action: np.ndarray
+    logp: np.ndarray
+    value: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    context_slot: np.ndarray
+    context_mm: np.ndarray
+    boot_row: np.ndarray
+    boot_depth_mm: np.ndarray
+    boot_velocity: np.ndarray
+    boot_goal: np.ndarray
+    boot_value: np.ndarray
+    ep_return: np.ndarray
+    ep_length: np.ndarray
+    ep_success: np.ndarray
+    ep_collision: np.ndarray
+    ep_mean_speed: np.ndarray
+    nbytes_wire: int = field(default=0, compare=False)
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def n_rows(self) -> int:
+        """N, the number of agent-steps."""
+        return int(len(self.slot))
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """The header's counts: rows N, contexts C, boots B, episodes E."""
+        return {
+            "rows": int(len(self.slot)),
+            "contexts": int(len(self.context_slot)),
+            "boots": int(len(self.boot_row)),
+            "episodes": int(len(self.ep_return)),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The named arrays, in wire order."""
+        return {name: getattr(self, name) for name in ARRAYS}
+
+    def header(self) -> dict[str, Any]:
+        """The wire header (schema, version, ids, geometry and counts)."""
+        h: dict[str, Any] = {"schema": SCHEMA, "version": VERSION}
+        h.update({k: getattr(self, k) for k in HEADER_INTS})
+        h["counts"] = self.counts
+        return h
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, TrajectoryBatch):
+            return NotImplemented
+        if any(getattr(self, k) != getattr(other, k) for k in HEADER_INTS):
+            return False
+        for name in ARRAYS:
+            a, b = getattr(self, name), getattr(other, name)
+            if a.dtype != b.dtype or a.shape != b.shape or not np.array_equal(a, b):
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]  # mutable arrays
+
+    # ----------------------------------------------------------------- checks
+    def validate(self) -> None:
+        """Check dtypes, shapes, limits and index consistency; raise :class:`BatchFormatError`."""
+        for k in HEADER_INTS:
+            _check_int(k, getattr(self, k))
+        _check_geometry({k: getattr(self, k) for k in HEADER_INTS})
+        counts = {}
+        for name, sym in (("slot", "N"), ("context_slot", "C"), ("boot_row", "B"),
+                          ("ep_return", "E")):
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray):
+                raise BatchFormatError(f"array {name!r} must be a numpy array, got {type(arr)}")
+            counts[_COUNT_OF[sym]] = int(arr.shape[0]) if arr.ndim else -1
+        _check_counts(counts, self.envs * self.n_agents)
+        for name, (dtype, template) in ARRAYS.items():
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray):
+                raise BatchFormatError(f"array {name!r} must be a numpy array, got {type(arr)}")
+            if arr.dtype.str != dtype:
+                raise BatchFormatError(
+                    f"array {name!r} has dtype {arr.dtype.str}, expected exactly {dtype}"
+                )
+            expected = _expected_shape(template, counts, self.height, self.width, self.history)
+            if arr.shape != expected:
+                raise BatchFormatError(
+                    f"array {name!r} has shape {list(arr.shape)}, expected {list(expected)}"
+                )
+        _check_semantics(self)
+
+    # ----------------------------------------------------------------- codec
+    def to_bytes(self) -> bytes:
+        """Validate and encode as msgpack; also sets ``nbytes_wire``."""
+        self.validate()
+        arrays = {
+            name: [arr.dtype.str, list(arr.shape), np.ascontiguousarray(arr).tobytes()]
+            for name, arr in self.arrays().items()
+        }
+        b = msgpack.packb({"header": self.header(), "arrays": arrays}, use_bin_type=True)
+        if len(b) > MAX_WIRE_BYTES:
+            raise BatchFormatError(
+                f"encoded batch is {len(b)} bytes, over the {MAX_WIRE_BYTES}-byte limit; "
+                "collect shorter fragments or fewer envs per actor"
+            )
+        self.nbytes_wire = len(b)
+        return b
+
+    @classmethod
+    def from_bytes(cls, b: bytes) -> TrajectoryBatch:
+        """Decode and fully check a batch; every failure raises :class:`BatchFormatError`."""
+        try:
+            return _decode(b)
+        except BatchFormatError:
+            raise
+        except Exception as exc:  # the contract: nothing else escapes
+            msg = f"batch could not be decoded: {type(exc).__name__}: {exc}"
+            raise BatchFormatError(msg) from exc
+
+
+# --------------------------------------------------------------------- decoding helpers
+def _decode(b: Any) -> TrajectoryBatch:
+    if not isinstance(b, bytes | bytearray):
+        raise BatchFormatError(f"batch must be bytes, got {type(b).__name__}")
+    if len(b) > MAX_WIRE_BYTES:
+        raise BatchFormatError(f"batch is {len(b)} bytes, over the {MAX_WIRE_BYTES}-byte limit")
+    try:
+        obj = msgpack.unpackb(
+            b,
+            raw=False,
+            use_list=True,
+            strict_map_key=True,
+            max_bin_len=MAX_WIRE_BYTES,
+            max_str_len=1024,
+            max_array_len=64,
+            max_map_len=64,
+            max_ext_len=0,
+        )
+    except Exception as exc:  # msgpack raises several types
+        raise BatchFormatError(f"batch is not valid msgpack: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(obj, dict):
+        raise BatchFormatError(f"top level must be a map, got {type(obj).__name__}")
+    _check_keys("top level", obj, {"header", "arrays"})
+    header, arrays = obj["header"], obj["arrays"]
+    if not isinstance(header, dict):
+        raise BatchFormatError(f"'header' must be a map, got {type(header).__name__}")
+    schema = header.get("schema")
+    if schema != SCHEMA:
+        raise BatchFormatError(f"header 'schema' is {schema!r}, expected {SCHEMA!r}")
+    version = header.get("version")
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
+        raise BatchFormatError(
+            f"header 'version' is {version!r}; this build reads version(s) "
+            f"{list(SUPPORTED_VERSIONS)}: run the same release on actors and learner"
+        )
+    _check_keys("header", header, HEADER_KEYS)
+    ints = {}
+    for k in HEADER_INTS:
+        ints[k] = _check_int(k, header[k])
+    _check_geometry(ints)
+    counts = header["counts"]
+    if not isinstance(counts, dict):
+        raise BatchFormatError(f"header 'counts' must be a map, got {type(counts).__name__}")
+    _check_keys("header 'counts'", counts, set(COUNT_KEYS))
+    for k in COUNT_KEYS:
+        _check_int(f"counts.{k}", counts[k])
+    _check_counts(counts, ints["envs"] * ints["n_agents"])
+    if not isinstance(arrays, dict):
+        raise BatchFormatError(f"'arrays' must be a map, got {type(arrays).__name__}")
+    _check_keys("arrays", arrays, set(ARRAYS))
+    decoded = {}
+    for name, (dtype, template) in ARRAYS.items():
+        shape = _expected_shape(template, counts, ints["height"], ints["width"], ints["history"])
+        decoded[name] = _decode_array(name, arrays[name], dtype, shape)
+    batch = TrajectoryBatch(**ints, **decoded)
+    _check_semantics(batch)
+    batch.nbytes_wire = len(b)
+    return batch
+
+
+def _check_keys(where: str, d: dict, expected: set[str] | frozenset[str]) -> None:
+    keys = set(d)
+    if keys != set(expected):
+        missing = sorted(set(expected) - keys)
+        extra = sorted(map(repr, keys - set(expected)))
+        raise BatchFormatError(
+            f"{where} keys wrong: missing {missing}, unknown {extra}; expected exactly "
+            f"{sorted(expected)}"
+        )
+
+
+def _check_int(name: str, v: Any) -> int:
+    if type(v) is not int and not isinstance(v, np.integer):
+        raise BatchFormatError(f"header {name!r} must be an integer, got {type(v).__name__}")
+    v = int(v)
+    if not -MAX_ABS_ID <= v <= MAX_ABS_ID:
+        raise BatchFormatError(f"header {name!r} = {v} is outside [-2**62, 2**62]")
+    return v
+
+
+def _check_range(name: str, v: int, lo: int, hi: int) -> None:
+    if not lo <= v <= hi:
+        raise BatchFormatError(f"header {name!r} = {v} is outside the allowed range [{lo}, {hi}]")
+
+
+def _check_geometry(h: dict[str, int]) -> None:
+    _check_range("policy_version", h["policy_version"], -1, MAX_ABS_ID)
+    _check_range("actor_id", h["actor_id"], 0, MAX_ABS_ID)
+    _check_range("n_agents", h["n_agents"], 1, MAX_AGENTS)
+    _check_range("envs", h["envs"], 1, MAX_ENVS)
+    _check_range("height", h["height"], 1, MAX_SIDE_PX)
+    _check_range("width", h["width"], 1, MAX_SIDE_PX)
+    _check_range("history", h["history"], 1, MAX_HISTORY)
+    slots = h["envs"] * h["n_agents"]
+    if slots > MAX_SLOTS:
+        raise BatchFormatError(
+            f"envs * n_agents = {slots} slots, over the {MAX_SLOTS} a uint16 slot can address"
+        )
+
+
+def _check_counts(counts: dict[str, int], slots: int) -> None:
+    n = counts["rows"]
+    _check_range("counts.rows", n, 0, MAX_ROWS)
+    _check_range("counts.contexts", counts["contexts"], 0, min(slots, n))
+    _check_range("counts.boots", counts["boots"], 0, n)
+    _check_range("counts.episodes", counts["episodes"], 0, n)
+
+
+def _expected_shape(
+    template: tuple[str | int, ...], counts: dict[str, int], h: int, w: int, history: int
+) -> tuple[int, ...]:
+    dims = {"H": h, "W": w, "K": history - 1}
+    dims.update({sym: counts[key] for sym, key in _COUNT_OF.items()})
+    return tuple(d if isinstance(d, int) else dims[d] for d in template)
+
+
+def _decode_array(name: str, entry: Any, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
+    if not isinstance(entry, list) or len(entry) != 3:
+        raise BatchFormatError(f"array {name!r} must be [dtype, shape, bytes]")
+    got_dtype, got_shape, raw = entry
+    if got_dtype != dtype:
+        raise BatchFormatError(
+            f"array {name!r} has dtype {got_dtype!r}, expected exactly {dtype!r}"
+        )
+    if not isinstance(got_shape, list) or not all(
+        type(d) is int and d >= 0 for d in got_shape
+    ):
+        raise BatchFormatError(f"array {name!r} shape must be a list of non-negative integers")
+    if len(got_shape) != len(shape):
+        raise BatchFormatError(
+            f"array {name!r} has {len(got_shape)} dimensions, expected {len(shape)} {list(shape)}"
+        )
+    if tuple(got_shape) != shape:
+        raise BatchFormatError(
+            f"array {name!r} has shape {got_shape}, expected {list(shape)} from the header"
+        )
+    if not isinstance(raw, bytes):
+        raise BatchFormatError(f"array {name!r} data must be bytes, got {type(raw).__name__}")
+    dt = np.dtype(dtype)
+    nbytes = math.prod(shape) * dt.itemsize
+    if len(raw) != nbytes:
+        raise BatchFormatError(
+            f"array {name!r} has {len(raw)} bytes, expected prod({list(shape)}) * "
+            f"{dt.itemsize} = {nbytes}"
+        )
+    if dt.kind == "b" and nbytes and np.frombuffer(raw, dtype=np.uint8).max() > 1:
+        raise BatchFormatError(f"array {name!r} is bool but holds bytes other than 0 and 1")
+    return np.frombuffer(raw, dtype=dt).reshape(shape).copy()
+
+
+def _check_semantics(b: TrajectoryBatch) -> None:
+    """Values and cross-array consistency (run by both validate() and from_bytes())."""
+    for name, (dtype, _) in ARRAYS.items():
+        arr = getattr(b, name)
+        if dtype == "<f4" and arr.size and not np.isfinite(arr).all():
+            raise BatchFormatError(f"array {name!r} holds NaN or inf; only finite values allowed")
+        if dtype == "|b1" and arr.size and arr.view(np.uint8).max() > 1:
+            raise BatchFormatError(f"array {name!r} is bool but holds values other than 0 and 1")
+    slots = b.envs * b.n_agents
+    slot = b.slot
+    if len(slot):
+        if int(slot.max()) >= slots:
+            raise BatchFormatError(
+                f"array 'slot' holds {int(slot.max())}, allowed 0..{slots - 1} "
+                f"(envs {b.envs} * n_agents {b.n_agents})"
+            )
+        if np.any(slot[1:] < slot[:-1]):
+            raise BatchFormatError("array 'slot' must be non-decreasing (rows are slot-major)")
+    # Episode boundaries: after a terminated or truncated row the slot's next row starts anew.
+    ended = b.terminated | b.truncated
+    if len(slot) > 1:
+        same = slot[1:] == slot[:-1]
+        if np.any(same & ended[:-1] & ~b.episode_start[1:]):
+            raise BatchFormatError(
+                "a row after a terminated/truncated row of the same slot must be an episode_start"
+            )
+    # Contexts: exactly the slots whose first row is not an episode start, in increasing order.
+    first = slot_first_rows(slot)
+    need_ctx = slot[first & ~b.episode_start]
+    cs = b.context_slot
+    if cs.shape != need_ctx.shape or not np.array_equal(cs, need_ctx):
+        raise BatchFormatError(
+            "array 'context_slot' must list, in increasing order, exactly the slots whose first "
+            f"row is not an episode_start ({need_ctx.tolist()[:8]}...), got {cs.tolist()[:8]}..."
+        )
+    # Bootstraps: exactly the rows needs_bootstrap() selects, in increasing order.
+    br = b.boot_row
+    if len(br) and int(br.max()) >= len(slot):
+        raise BatchFormatError(
+            f"array 'boot_row' holds {int(br.max())}, allowed 0..{len(slot) - 1} (row indices)"
+        )
+    need_boot = np.flatnonzero(needs_bootstrap(slot, b.terminated, b.truncated))
+    if br.shape != need_boot.shape or not np.array_equal(br, need_boot):
+        raise BatchFormatError(
+            "array 'boot_row' must list, in increasing order, exactly the rows that are not "
+            "terminated and are truncated or last in their slot"
+        )
+    if len(b.ep_length) and int(b.ep_length.min()) < 1:
+        raise BatchFormatError("array 'ep_length' must be >= 1 (a finished episode has a step)")
+
+
+def empty_arrays(height: int, width: int, history: int) -> dict[str, np.ndarray]:
+    """Zero-row arrays with the right dtypes and shapes (for building or testing batches)."""
+    counts = dict.fromkeys(COUNT_KEYS, 0)
+    return {
+        name: np.zeros(_expected_shape(t, counts, height, width, history), dtype=np.dtype(d))
+        for name, (d, t) in ARRAYS.items()
+    }
+
+
+def batch_field_names() -> list[str]:
+    """All dataclass field names of :class:`TrajectoryBatch` (header ints, then arrays)."""
+    return [f.name for f in fields(TrajectoryBatch) if f.name != "nbytes_wire"]
