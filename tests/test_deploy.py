@@ -1,0 +1,570 @@
+"""deploy/: every file parses and carries the settings the docs promise.
+
+The fast tests read the files (YAML, Dockerfile, shell) and run the scripts'
+argument handling, which stops before any Ray process starts. The slow test
+starts a real head and a real worker with deploy/start-*.sh on this machine,
+each in its own temp dir on free ports, checks the cluster, and stops exactly
+the two process groups it started (never `ray stop`, which would end every
+Ray process of the user on the machine).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import re
+import shlex
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+yaml = pytest.importorskip("yaml")
+
+REPO = Path(__file__).resolve().parents[1]
+DEPLOY = REPO / "deploy"
+GL_PACKAGES = ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6")
+SHELL_SCRIPTS = sorted(DEPLOY.glob("*.sh"))
+RUNNABLE_SCRIPTS = ("start-head.sh", "start-worker.sh", "stop-node.sh", "submit.sh")
+YAML_FILES = sorted(DEPLOY.rglob("*.yaml"))
+
+
+def load_yaml(rel: str) -> dict:
+    with open(DEPLOY / rel) as f:
+        doc = yaml.safe_load(f)
+    assert isinstance(doc, dict), f"{rel} is not a YAML mapping"
+    return doc
+
+
+def script_env(**extra: str) -> dict[str, str]:
+    """The environment for running a deploy script: this venv's ray first on PATH."""
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.update(extra)
+    return env
+
+
+def run_script(name: str, *args: str, env: dict[str, str] | None = None, timeout: float = 60):
+    return subprocess.run(
+        [str(DEPLOY / name), *args],
+        env=env or script_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+# --- YAML ------------------------------------------------------------------------
+
+
+def test_deploy_has_every_yaml_file():
+    names = {p.relative_to(DEPLOY).as_posix() for p in YAML_FILES}
+    assert {"cluster.yaml", "kuberay/raycluster.yaml", "kuberay/rayjob.yaml"} <= names
+
+
+@pytest.mark.parametrize("path", YAML_FILES, ids=lambda p: p.relative_to(DEPLOY).as_posix())
+def test_yaml_loads_safely(path: Path):
+    with open(path) as f:
+        docs = [d for d in yaml.safe_load_all(f) if d is not None]
+    assert docs and all(isinstance(d, dict) for d in docs)
+
+
+def test_cluster_yaml_has_the_autoscaler_keys():
+    cfg = load_yaml("cluster.yaml")
+    for key in (
+        "cluster_name",
+        "provider",
+        "available_node_types",
+        "head_node_type",
+        "setup_commands",
+        "head_start_ray_commands",
+        "worker_start_ray_commands",
+        "file_mounts",
+    ):
+        assert key in cfg, f"cluster.yaml lacks {key}"
+    assert cfg["provider"]["type"] == "aws"
+    assert cfg["head_node_type"] in cfg["available_node_types"]
+    workers = [n for n in cfg["available_node_types"] if n != cfg["head_node_type"]]
+    assert workers, "cluster.yaml has no worker node type"
+    for name, node in cfg["available_node_types"].items():
+        assert "InstanceType" in node["node_config"], f"{name} has no InstanceType"
+
+
+def test_cluster_yaml_installs_gl_then_cpu_torch_then_the_project():
+    setup = "\n".join(load_yaml("cluster.yaml")["setup_commands"])
+    for pkg in GL_PACKAGES:
+        assert re.search(rf"apt-get install[^\n]*\b{re.escape(pkg)}\b", setup), pkg
+    torch = re.search(
+        r"pip install --index-url https://download\.pytorch\.org/whl/cpu "
+        r"torch==2\.13\.0",
+        setup,
+    )
+    project = re.search(r"pip install ~/depthswarm\s*$", setup, re.M)
+    assert torch and project and torch.start() < project.start(), setup
+
+
+def test_cluster_yaml_starts_ray_with_token_auth_and_egl():
+    cfg = load_yaml("cluster.yaml")
+    assert cfg["auth_mode"] == "token"
+    assert "~/depthswarm" in cfg["file_mounts"]
+    for key in ("head_start_ray_commands", "worker_start_ray_commands"):
+        start = "\n".join(cfg[key])
+        assert "RAY_AUTH_MODE=token" in start, key
+        assert "MUJOCO_GL=egl" in start, key
+    head = "\n".join(cfg["head_start_ray_commands"])
+    assert "start-head.sh" in head and "--autoscaling-config" in head
+    assert "DASHBOARD_HOST=127.0.0.1" in head
+    assert "$RAY_HEAD_IP:6379" in "\n".join(cfg["worker_start_ray_commands"])
+
+
+def test_cluster_yaml_passes_rays_own_schema():
+    util = pytest.importorskip("ray.autoscaler._private.util")
+    cfg = load_yaml("cluster.yaml")
+    util.validate_config(util.prepare_config(cfg))
+
+
+def containers(pod_template: dict) -> list[dict]:
+    return pod_template["template"]["spec"]["containers"]
+
+
+def env_of(container: dict) -> dict[str, dict]:
+    return {e["name"]: e for e in container.get("env", [])}
+
+
+def groups(cluster_spec: dict) -> list[dict]:
+    return [cluster_spec["headGroupSpec"], *cluster_spec["workerGroupSpecs"]]
+
+
+def check_cluster_spec(spec: dict) -> None:
+    head = spec["headGroupSpec"]
+    assert head["serviceType"] == "ClusterIP"
+    assert spec["workerGroupSpecs"], "no worker group"
+    images = set()
+    for group in groups(spec):
+        for c in containers(group):
+            env = env_of(c)
+            assert env["MUJOCO_GL"]["value"] == "egl", c["name"]
+            assert env["LP_NUM_THREADS"]["value"] == "1", c["name"]
+            requests = c["resources"]["requests"]
+            assert "cpu" in requests and "memory" in requests, c["name"]
+            assert c["securityContext"]["allowPrivilegeEscalation"] is False
+            images.add(c["image"])
+        assert group["template"]["spec"]["securityContext"]["runAsNonRoot"] is True
+    assert len(images) == 1, f"head and workers run different images: {images}"
+
+
+@pytest.mark.parametrize("rel", ["kuberay/raycluster.yaml", "kuberay/rayjob.yaml"])
+def test_kuberay_exposes_nothing_outside_the_cluster(rel: str):
+    text = (DEPLOY / rel).read_text()
+    assert "NodePort" not in text and "LoadBalancer" not in text
+    assert re.search(r"enableIngress:\s*true", text) is None
+
+
+def test_raycluster_manifest():
+    doc = load_yaml("kuberay/raycluster.yaml")
+    assert doc["apiVersion"] == "ray.io/v1"
+    assert doc["kind"] == "RayCluster"
+    check_cluster_spec(doc["spec"])
+    for group in groups(doc["spec"]):
+        for c in containers(group):
+            env = env_of(c)
+            assert env["RAY_AUTH_MODE"]["value"] == "token", c["name"]
+            ref = env["RAY_AUTH_TOKEN"]["valueFrom"]["secretKeyRef"]
+            assert ref == {"name": "depthswarm-ray-auth", "key": "auth_token"}, c["name"]
+
+
+def test_rayjob_manifest():
+    doc = load_yaml("kuberay/rayjob.yaml")
+    assert doc["apiVersion"] == "ray.io/v1"
+    assert doc["kind"] == "RayJob"
+    spec = doc["spec"]
+    entry = shlex.split(spec["entrypoint"])
+    assert entry[:3] == ["python", "-m", "learner.main"]
+    assert entry[entry.index("--address") + 1] == "auto"
+    assert int(entry[entry.index("--actors") + 1]) >= 1
+    assert yaml.safe_load(spec["runtimeEnvYAML"])["env_vars"]["MUJOCO_GL"] == "egl"
+    cluster = spec["rayClusterSpec"]
+    # The operator makes the token Secret and polls the job with it.
+    assert cluster["authOptions"]["mode"] == "token"
+    check_cluster_spec(cluster)
+
+
+# --- Dockerfile ------------------------------------------------------------------
+
+
+def dockerfile_instructions() -> list[tuple[str, str]]:
+    text = (DEPLOY / "Dockerfile").read_text()
+    lines = [ln for ln in text.splitlines() if not ln.lstrip().startswith("#")]
+    joined = re.sub(r"\\\n", " ", "\n".join(lines))
+    out = []
+    for ln in joined.splitlines():
+        if ln.strip():
+            word, _, rest = ln.strip().partition(" ")
+            out.append((word.upper(), " ".join(rest.split())))
+    return out
+
+
+def test_dockerfile_base_gl_torch_env_and_user():
+    ins = dockerfile_instructions()
+    kinds = [k for k, _ in ins]
+    assert ins[0][0] == "FROM" and ins[0][1].startswith("python:3.11"), ins[0]
+    apt = next(arg for k, arg in ins if k == "RUN" and "apt-get install" in arg)
+    for pkg in (*GL_PACKAGES, "libglvnd0"):
+        assert re.search(rf"\b{re.escape(pkg)}\b", apt), pkg
+    runs = [arg for k, arg in ins if k == "RUN"]
+    torch = next(i for i, a in enumerate(runs) if "torch==2.13.0" in a)
+    assert "--index-url https://download.pytorch.org/whl/cpu" in runs[torch]
+    project = next(i for i, a in enumerate(runs) if re.search(r"pip install /opt/depthswarm", a))
+    assert torch < project
+    env = " ".join(arg for k, arg in ins if k == "ENV")
+    assert "MUJOCO_GL=egl" in env and "LP_NUM_THREADS=1" in env
+    users = [arg for k, arg in ins if k == "USER"]
+    assert users and users[-1] not in ("root", "0")
+    assert kinds.index("USER") > max(i for i, k in enumerate(kinds) if k == "RUN")
+
+
+def test_dockerignore_keeps_secrets_and_venv_out_and_buildkit_finds_it():
+    ignore = (DEPLOY / ".dockerignore").read_text().split()
+    for pattern in (".git", ".venv", "**/auth_token"):
+        assert pattern in ignore, pattern
+    # BuildKit reads <Dockerfile>.dockerignore beside a Dockerfile given with -f.
+    per_file = DEPLOY / "Dockerfile.dockerignore"
+    assert per_file.read_text() == (DEPLOY / ".dockerignore").read_text()
+
+
+# --- shell scripts ---------------------------------------------------------------
+
+
+def test_deploy_has_the_scripts():
+    assert {p.name for p in SHELL_SCRIPTS} >= {*RUNNABLE_SCRIPTS, "node-common.sh"}
+
+
+@pytest.mark.parametrize("path", SHELL_SCRIPTS, ids=lambda p: p.name)
+def test_shell_script_parses_and_is_strict(path: Path):
+    res = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    if path.name in RUNNABLE_SCRIPTS:
+        assert os.access(path, os.X_OK), f"{path.name} is not executable"
+        assert "set -euo pipefail" in path.read_text()
+
+
+def test_shellcheck_is_clean():
+    shellcheck = shutil.which("shellcheck")
+    if shellcheck is None:
+        pytest.skip("shellcheck not installed (apt-get install shellcheck)")
+    res = subprocess.run(
+        [shellcheck, "-x", "-P", str(DEPLOY), *map(str, SHELL_SCRIPTS)],
+        capture_output=True,
+        text=True,
+        cwd=DEPLOY,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+@pytest.mark.parametrize(
+    ("name", "words"),
+    [
+        (
+            "start-head.sh",
+            (
+                "DASHBOARD_HOST=127.0.0.1",
+                "RAY_AUTH_MODE=token",
+                "GCS_PORT",
+                "MUJOCO_GL=egl",
+                "--temp-dir",
+                "--num-cpus",
+            ),
+        ),
+        ("start-worker.sh", ("HEAD_ADDRESS", "RAY_AUTH_TOKEN_PATH", "MIN_WORKER_PORT")),
+        ("stop-node.sh", ("TEMP_DIR", "SIGKILL")),
+        ("submit.sh", ("http://127.0.0.1:8265", "ACTORS", "RAY_AUTH_TOKEN")),
+    ],
+)
+def test_help_exits_zero_and_documents_settings(name: str, words: tuple[str, ...]):
+    res = run_script(name, "--help")
+    assert res.returncode == 0, res.stderr
+    for word in words:
+        assert word in res.stdout, f"{name} --help does not mention {word}"
+
+
+def no_ray_env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    """Settings for a script run that must stop before `ray start`: should it not,
+    RAY_BIN=false fails that start (exit 1, not 2) instead of starting Ray."""
+    return script_env(RAY_BIN="false", HOME=str(tmp_path), **extra)
+
+
+def test_start_worker_refuses_without_head_address(tmp_path: Path):
+    res = run_script("start-worker.sh", env=no_ray_env(tmp_path, HEAD_ADDRESS=""))
+    assert res.returncode == 2
+    assert "HEAD_ADDRESS" in res.stderr
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {"GCS_PORT": "70000"},
+        {"MIN_WORKER_PORT": "12000", "MAX_WORKER_PORT": "11000"},
+        {"RAY_AUTH_MODE": "off"},
+        {"NUM_CPUS": "two"},
+    ],
+    ids=["port-range", "worker-ports", "auth-mode", "num-cpus"],
+)
+def test_start_head_rejects_bad_settings_before_starting_ray(tmp_path: Path, extra: dict[str, str]):
+    res = run_script("start-head.sh", env=no_ray_env(tmp_path, **extra))
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "error:" in res.stderr and next(iter(extra.values())) in res.stderr
+
+
+def test_start_worker_refuses_without_the_heads_token(tmp_path: Path):
+    env = no_ray_env(
+        tmp_path,
+        HEAD_ADDRESS="127.0.0.1:6379",
+        RAY_AUTH_TOKEN="",
+        RAY_AUTH_TOKEN_PATH=str(tmp_path / "missing"),
+    )
+    res = run_script("start-worker.sh", env=env)
+    assert res.returncode == 2
+    assert "token" in res.stderr and not (tmp_path / "missing").exists()
+
+
+def submit_dry_run(**extra: str) -> list[str]:
+    res = run_script(
+        "submit.sh", "--dry-run", "--", "--total-steps", "100", env=script_env(**extra)
+    )
+    assert res.returncode == 0, res.stderr
+    line = res.stdout.strip()
+    assert line.startswith("RAY_AUTH_MODE=token "), line
+    return shlex.split(line)[1:]
+
+
+def test_submit_builds_the_job_submit_command():
+    argv = submit_dry_run(ACTORS="3")
+    assert argv[1:3] == ["job", "submit"]
+    assert argv[argv.index("--address") + 1] == "http://127.0.0.1:8265"
+    assert Path(argv[argv.index("--working-dir") + 1]) == REPO
+    runtime_env = json.loads(argv[argv.index("--runtime-env-json") + 1])
+    assert runtime_env["env_vars"]["MUJOCO_GL"] == "egl"
+    assert ".venv" in runtime_env["excludes"]
+    entry = argv[argv.index("--") + 1 :]
+    assert entry == [
+        "python",
+        "-m",
+        "learner.main",
+        "--address",
+        "auto",
+        "--actors",
+        "3",
+        "--total-steps",
+        "100",
+    ]
+
+
+def test_submit_entrypoint_override_keeps_shell_quoting():
+    argv = submit_dry_run(ENTRYPOINT="python -c 'print(1)'")
+    assert argv[argv.index("--") + 1 :] == ["python", "-c", "print(1)"]
+
+
+def test_readme_covers_every_file_and_security():
+    readme = (DEPLOY / "README.md").read_text()
+    assert re.search(r"^## Security", readme, re.M)
+    for rel in (
+        "start-head.sh",
+        "start-worker.sh",
+        "stop-node.sh",
+        "submit.sh",
+        "cluster.yaml",
+        "kuberay/raycluster.yaml",
+        "kuberay/rayjob.yaml",
+        "Dockerfile",
+    ):
+        assert rel in readme, f"deploy/README.md does not mention {rel}"
+    for fact in ("weights_only=True", "msgpack", "127.0.0.1", "RAY_AUTH_MODE=token"):
+        assert fact in readme, fact
+
+
+# --- a real two-node cluster on one machine ---------------------------------------
+
+
+def free_port_block(n: int) -> int:
+    """First port of n consecutive ports that are free now, below the ephemeral range."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 32000 - n)
+        try:
+            socks = []
+            for port in range(base, base + n):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("0.0.0.0", port))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+        return base
+    raise RuntimeError(f"no block of {n} free ports found")
+
+
+def node_ports(base: int, head: bool) -> dict[str, str]:
+    names = [
+        "OBJECT_MANAGER_PORT",
+        "NODE_MANAGER_PORT",
+        "DASHBOARD_AGENT_LISTEN_PORT",
+        "DASHBOARD_AGENT_GRPC_PORT",
+        "RUNTIME_ENV_AGENT_PORT",
+        "METRICS_EXPORT_PORT",
+    ]
+    if head:
+        names += ["GCS_PORT", "DASHBOARD_PORT", "RAY_CLIENT_SERVER_PORT"]
+    ports = {name: str(base + i) for i, name in enumerate(names)}
+    ports["MIN_WORKER_PORT"] = str(base + 10)
+    ports["MAX_WORKER_PORT"] = str(base + 29)
+    return ports
+
+
+def live_pids(pgid: int) -> list[int]:
+    """Processes of a group that have not exited (zombies excluded)."""
+    out = subprocess.run(
+        ["ps", "-e", "-o", "pid=,pgid=,stat="], capture_output=True, text=True, check=True
+    ).stdout
+    return [
+        int(p)
+        for p, g, st in (ln.split()[:3] for ln in out.splitlines())
+        if int(g) == pgid and not st.startswith("Z")
+    ]
+
+
+CHECK_CLUSTER = textwrap.dedent("""
+    import json, os, sys, time
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+    ray.init(address=sys.argv[1], log_to_driver=False)
+    deadline = time.monotonic() + 60
+    while True:
+        alive = [n for n in ray.nodes() if n["Alive"]]
+        if len(alive) >= 2 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    me = ray.get_runtime_context().get_node_id()
+    head = next(n for n in alive if n["NodeManagerPort"] == int(sys.argv[2]))
+    worker = [n for n in alive if n["NodeID"] != head["NodeID"]]
+
+    @ray.remote(num_cpus=1)
+    def render_env():
+        return {k: os.environ.get(k) for k in ("MUJOCO_GL", "LP_NUM_THREADS")}
+
+    env = None
+    if worker:
+        pin = NodeAffinitySchedulingStrategy(worker[0]["NodeID"], soft=False)
+        env = ray.get(render_env.options(scheduling_strategy=pin).remote(), timeout=120)
+    print(json.dumps({"alive": len(alive), "worker_env": env,
+                      "node_ip": head["NodeManagerAddress"]}))
+""")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_two_nodes_on_loopback_with_token_auth():
+    ray_bin = Path(sys.executable).parent / "ray"
+    if not ray_bin.exists() or shutil.which("setsid") is None:
+        pytest.skip("needs this venv's ray executable and util-linux setsid")
+    root = Path(tempfile.mkdtemp(prefix="dsw", dir="/tmp"))  # short: socket paths
+    head_dir, worker_dir = root / "h", root / "w"
+    token_path = root / "home" / "token"
+    base = free_port_block(60)
+    head_ports, worker_ports = node_ports(base, head=True), node_ports(base + 30, head=False)
+    gcs = f"127.0.0.1:{head_ports['GCS_PORT']}"
+    common = dict(
+        HOME=str(root / "home"),
+        RAY_AUTH_TOKEN="",
+        RAY_AUTH_TOKEN_PATH=str(token_path),
+        RAY_BIN=str(ray_bin),
+        NUM_CPUS="1",
+        STOP_TIMEOUT_S="10",
+    )
+    started: list[Path] = []
+    try:
+        started.append(head_dir)
+        res = run_script(
+            "start-head.sh",
+            "--temp-dir",
+            str(head_dir),
+            env=script_env(**common, **head_ports),
+            timeout=180,
+        )
+        assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+        # The head made the cluster's token: 32 random bytes as hex, owner-only.
+        assert re.fullmatch(r"[0-9a-f]{64}", token_path.read_text())
+        assert token_path.stat().st_mode & 0o077 == 0
+
+        started.append(worker_dir)
+        res = run_script(
+            "start-worker.sh",
+            "--temp-dir",
+            str(worker_dir),
+            env=script_env(**common, **worker_ports, HEAD_ADDRESS=gcs),
+            timeout=180,
+        )
+        assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+
+        env = script_env(**common, RAY_AUTH_MODE="token")
+        res = subprocess.run(
+            [sys.executable, "-c", CHECK_CLUSTER, gcs, head_ports["NODE_MANAGER_PORT"]],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+        seen = json.loads(res.stdout.strip().splitlines()[-1])
+        assert seen["alive"] == 2
+        assert seen["worker_env"] == {"MUJOCO_GL": "egl", "LP_NUM_THREADS": "1"}
+
+        # A wrong token is turned away by the GCS ...
+        bad = script_env(**{**common, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": "0" * 64})
+        res = subprocess.run(
+            [str(ray_bin), "status", "--address", gcs],
+            env=bad,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert res.returncode != 0 and "InvalidAuthToken" in res.stdout + res.stderr
+        # ... and no token by the dashboard, which listens on loopback only.
+        dash = head_ports["DASHBOARD_PORT"]
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(f"http://127.0.0.1:{dash}/api/jobs/", timeout=30)
+        assert err.value.code == 401
+        if not seen["node_ip"].startswith("127."):
+            with pytest.raises(OSError):
+                socket.create_connection((seen["node_ip"], int(dash)), timeout=5).close()
+    finally:
+        pgids, stops = {}, {}
+        for temp_dir in reversed(started):
+            pgid_file = temp_dir / "depthswarm-node.pgid"
+            if not pgid_file.exists():
+                continue
+            pgids[temp_dir] = int(pgid_file.read_text())
+            stop = subprocess.run(
+                [str(DEPLOY / "stop-node.sh"), str(temp_dir)],
+                env=script_env(**common),
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            stops[str(temp_dir)] = (stop.returncode, stop.stderr.strip())
+        leftover = {str(d): live_pids(g) for d, g in pgids.items() if live_pids(g)}
+        for pids in leftover.values():
+            for pid in pids:
+                os.kill(pid, 9)
+        shutil.rmtree(root, ignore_errors=True)
+    assert not leftover, f"stop-node.sh left processes running: {leftover}"
+    assert all(rc == 0 for rc, _ in stops.values()), stops
