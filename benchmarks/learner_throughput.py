@@ -1,0 +1,94 @@
+"""Learner samples/s of one PPO update on CPU, against the same update on one thread.
+
+The batches are real: one fragment is collected from a real in-process ``RolloutWorker`` and
+copied until the update holds ``--samples`` rows (each copy is an independent, valid batch;
+the content does not change the cost of the update). The update is the default preset's
+(minibatches of ``samples / 8``, GAE, clipping, Adam), with ``--epochs`` epochs so the run
+stays short; samples/s counts sample passes (rows x epochs) per wall-clock second, best of
+``--repeats``. The baseline is the identical update with ``torch.set_num_threads(1)``, so the
+ratio is what the learner's intra-op threads buy on this machine.
+
+    python benchmarks/learner_throughput.py [--samples 2048] [--epochs 1] [--no-append]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+# isort: off
+import envsim  # noqa: E402  (first: sets MUJOCO_GL before mujoco is imported)
+import torch  # noqa: E402
+from _report import append_row, machine  # noqa: E402
+from actors import RolloutWorker, TrajectoryBatch  # noqa: E402
+from learner import config as C  # noqa: E402
+from learner.learner import Learner  # noqa: E402
+# isort: on
+
+
+def make_batches(samples: int) -> list:
+    threads = torch.get_num_threads()
+    w = RolloutWorker(0, None, "square", n_envs=2, fragment_steps=32, seed=0)
+    torch.set_num_threads(threads)  # the worker pins the process to one thread
+    try:
+        b = TrajectoryBatch.from_bytes(w.collect_bytes())
+    finally:
+        w.close()
+    out = []
+    while sum(x.n_rows for x in out) < samples:
+        out.append(copy.deepcopy(b))
+    return out
+
+
+def rate(batches: list, ppo: C.PPOConfig, threads: int, repeats: int) -> float:
+    torch.set_num_threads(threads)
+    learner = Learner(envsim.CameraConfig().spec, ppo, seed=0)
+    learner.train(batches[:1])  # warm-up: allocator, kernels
+    best = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        m = learner.train(batches)
+        dt = time.perf_counter() - t
+        best = max(best, m["learner/samples"] * m["policy/epochs_run"] / dt)
+    return best
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=2048, help="rows per update")
+    p.add_argument("--epochs", type=int, default=1, help="epochs per update")
+    p.add_argument("--repeats", type=int, default=2, help="updates timed; the best counts")
+    p.add_argument("--threads", type=int, default=torch.get_num_threads(),
+                   help="learner threads of the measured run")
+    p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
+    args = p.parse_args()
+
+    batches = make_batches(args.samples)
+    n = sum(b.n_rows for b in batches)
+    ppo = replace(C.default().ppo, epochs=args.epochs, update_agent_steps=n)
+    fast = rate(batches, ppo, args.threads, args.repeats)
+    base = rate(batches, ppo, 1, args.repeats)
+    ratio = fast / base
+    print(f"learner update, {n} samples x {args.epochs} epoch(s), minibatch "
+          f"{n // ppo.minibatches}: {fast:.0f} samples/s with {args.threads} threads, "
+          f"{base:.0f} samples/s with 1 thread; ratio {ratio:.2f}")
+    if not args.no_append:
+        cmd = "python benchmarks/learner_throughput.py " + " ".join(sys.argv[1:])
+        append_row(
+            "Learner samples/s (default PPO update, CPU)",
+            ["samples x epochs", "minibatch", "threads", "samples/s", "1-thread samples/s",
+             "ratio", "machine"],
+            [f"{n} x {args.epochs}", str(n // ppo.minibatches), str(args.threads),
+             f"{fast:.0f}", f"{base:.0f}", f"{ratio:.2f}", machine()],
+            cmd.strip())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,134 @@
+"""Checkpoints: atomic writes, safe loads, and falling back past a damaged file.
+
+Layout under ``<run_dir>/checkpoints/``: numbered ``ckpt_000010.pt`` files (the number is the
+update) and ``latest.pt``, a copy of the newest. Every file is written to a temporary file in
+the same directory, flushed and fsynced, then moved into place with ``os.replace``, so a reader
+sees the old file or the new one, never half of one. Files are read with
+``torch.load(weights_only=True)``: a checkpoint holds only tensors, numbers, strings, lists and
+dicts, so loading one cannot run code.
+
+:func:`load_latest` tries ``latest.pt`` and then the numbered files newest first, and returns
+the first one that loads and has the expected format, with the ones it skipped and why.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "depthswarm.checkpoint"
+FORMAT_VERSION = 1
+LATEST = "latest.pt"
+_NUMBERED = re.compile(r"^ckpt_(\d{6,})\.pt$")
+REQUIRED = ("format", "format_version", "update", "learner", "trainer", "config_toml")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint could not be read; the message names the file(s) and the reason."""
+
+
+def numbered_name(update: int) -> str:
+    """``ckpt_000010.pt`` for update 10."""
+    return f"ckpt_{update:06d}.pt"
+
+
+def atomic_save(obj: Any, path: str | Path) -> None:
+    """``torch.save`` to ``path`` atomically (temp file in the same directory + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(ckpt_dir: str | Path, state: dict[str, Any], keep: int = 0) -> Path:
+    """Write ``state`` (with ``state["update"]``) as the numbered file and as ``latest.pt``;
+    then delete the oldest numbered files beyond ``keep`` (0 keeps all). Returns the numbered
+    path."""
+    missing = [k for k in REQUIRED if k not in state]
+    if missing:
+        raise ValueError(f"checkpoint state lacks {missing}")
+    ckpt_dir = Path(ckpt_dir)
+    path = ckpt_dir / numbered_name(int(state["update"]))
+    atomic_save(state, path)
+    atomic_save(state, ckpt_dir / LATEST)
+    if keep > 0:
+        for old in numbered(ckpt_dir)[:-keep]:
+            if old != path:
+                old.unlink(missing_ok=True)
+    return path
+
+
+def numbered(ckpt_dir: str | Path) -> list[Path]:
+    """Numbered checkpoints, oldest first."""
+    d = Path(ckpt_dir)
+    if not d.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in d.iterdir() if (m := _NUMBERED.match(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load and check one checkpoint; any problem raises :class:`CheckpointError`."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist") from None
+    except Exception as e:  # truncated zip, bad pickle, disallowed type, ...
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is truncated or corrupt ({type(e).__name__}: "
+            f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a {FORMAT} file")
+    if state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has format version {state.get('format_version')!r}; "
+            f"this build reads {FORMAT_VERSION}")
+    missing = [k for k in REQUIRED if k not in state]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}")
+    return state
+
+
+def load_latest(ckpt_dir: str | Path) -> tuple[dict[str, Any], Path, list[str]]:
+    """The newest good checkpoint: ``(state, path, skipped)``; ``skipped`` explains each
+    damaged file passed over. Raises :class:`CheckpointError` when none loads."""
+    ckpt_dir = Path(ckpt_dir)
+    candidates = [ckpt_dir / LATEST, *reversed(numbered(ckpt_dir))]
+    skipped: list[str] = []
+    for p in candidates:
+        if not p.exists():
+            continue
+        try:
+            return load_checkpoint(p), p, skipped
+        except CheckpointError as e:
+            skipped.append(str(e))
+    detail = "; ".join(skipped) if skipped else "no checkpoint files"
+    raise CheckpointError(f"no loadable checkpoint in {str(ckpt_dir)!r}: {detail}")

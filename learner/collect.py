@@ -1,0 +1,243 @@
+"""Where batches come from: Ray rollout actors, or one in-process worker (serial mode).
+
+Both collectors have the same small interface, so the training loop does not know which it
+drives:
+
+- ``publish(weights, version)``: the weights the next collect calls act with;
+- ``submit(i)``: queue one ``collect_bytes`` call on actor ``i`` (preceded by
+  ``set_weights`` when that actor has not got the published version yet);
+- ``wait() -> Result``: the next finished call (bytes, or the error it ended with);
+- ``info()``: one dict per actor for ``actors.json``; ``shutdown()``.
+
+:class:`RayCollector` puts each version into the object store once (``ray.put``) and sends
+actors the reference; Ray resolves it in the actor's process, so weights cross the wire once
+per node, not once per call. Actors are ``ray.remote(num_cpus=1, max_restarts=-1,
+max_task_retries=0)(RolloutWorker)``: Ray restarts a dead actor, the call it was running fails
+(``RayActorError`` / ``ActorUnavailableError``, no silent retry), and the collector reports it
+once, waits for the restarted process, re-sends the weights and goes on.
+:class:`SerialCollector` runs the same calls in the learner's process, without Ray.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+OK, DIED, ERROR = "ok", "died", "error"
+
+
+@dataclass
+class Result:
+    """One finished collect call."""
+
+    actor: int
+    kind: str  # OK, DIED (actor process lost; Ray restarts it) or ERROR (it raised)
+    payload: bytes | None = None
+    error: BaseException | None = None
+    wait_s: float = 0.0  # how long the learner waited for it
+
+
+class SerialCollector:
+    """One ``RolloutWorker`` in this process (``--actors 0``): for tests and debugging."""
+
+    mode = "serial"
+
+    def __init__(self, make_worker: Callable[[int], Any]):
+        import torch
+
+        self.n = 1
+        threads = torch.get_num_threads()
+        self.worker = make_worker(0)
+        torch.set_num_threads(threads)  # the worker pins its process to 1 thread; not ours
+        self.weights: Any = None
+        self.version = -1
+        self.sent = -1
+        self.pending: list[int] = []
+
+    def publish(self, weights: dict, version: int) -> None:
+        self.weights, self.version = weights, version
+
+    def submit(self, i: int) -> None:
+        if self.sent != self.version:
+            self.worker.set_weights(self.weights, self.version)
+            self.sent = self.version
+        self.pending.append(i)
+
+    def wait(self) -> Result:
+        i = self.pending.pop(0)
+        t0 = time.perf_counter()
+        try:
+            payload = self.worker.collect_bytes()
+        except Exception as e:
+            return Result(i, ERROR, error=e, wait_s=time.perf_counter() - t0)
+        return Result(i, OK, payload=payload, wait_s=time.perf_counter() - t0)
+
+    def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
+        row: dict[str, Any] = {"actor_id": 0, "node_id": "in-process", "restarts": 0}
+        if with_stats:
+            row["stats"] = self.worker.stats()
+        return [row]
+
+    def shutdown(self) -> None:
+        self.worker.close()
+
+
+def _node_id(_actor: Any) -> str:
+    import ray
+
+    return ray.get_runtime_context().get_node_id()
+
+
+class RayCollector:
+    """``n`` Ray actors running ``actors.RolloutWorker``.
+
+    When an actor's call fails because its process died, :meth:`wait` reports it once
+    (``DIED``) and then probes the actor until Ray has restarted it (a call made while it
+    restarts fails at once with ``ActorUnavailableError``, so collect calls submitted in the
+    meantime are held back and sent after the probe succeeds, with the latest weights).
+
+    Args:
+        n: number of actors.
+        worker_kwargs: constructor arguments of actor ``i`` (``RolloutWorker``'s).
+        env_vars: environment of the actor processes (MUJOCO_GL, thread counts).
+        recovery_timeout_s: give up (RuntimeError) on an actor that is not back after this.
+    """
+
+    mode = "ray"
+    PROBE_INTERVAL_S = 0.25
+
+    def __init__(self, n: int, worker_kwargs: Callable[[int], dict[str, Any]],
+                 env_vars: dict[str, str], recovery_timeout_s: float = 600.0):
+        import ray
+
+        from actors import RolloutWorker
+
+        self.ray = ray
+        remote_cls = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(RolloutWorker)
+        self.n = n
+        self.actors = [
+            remote_cls.options(runtime_env={"env_vars": env_vars}).remote(**worker_kwargs(i))
+            for i in range(n)
+        ]
+        self.recovery_timeout_s = recovery_timeout_s
+        self.restarts = [0] * n
+        self.sent: list[int | None] = [None] * n
+        self.weights_ref: Any = None
+        self.version = -1
+        self.pending: dict[Any, int] = {}  # collect call -> actor
+        self.probes: dict[Any, int] = {}  # liveness probe of a recovering actor -> actor
+        self.recovering: dict[int, float] = {}  # actor -> time it died
+        self.deferred: dict[int, int] = {}  # actor -> collect calls held back while recovering
+        self._probe_at: dict[int, float] = {}  # actor -> when to probe again
+        self._node_refs = {i: a.__ray_call__.remote(_node_id) for i, a in enumerate(self.actors)}
+        self.node_ids: list[str | None] = [None] * n
+        self._errors = (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError)
+
+    def publish(self, weights: dict, version: int) -> None:
+        self.weights_ref = self.ray.put(weights)  # once per version; actors get a reference
+        self.version = version
+
+    def submit(self, i: int) -> None:
+        if i in self.recovering:
+            self.deferred[i] = self.deferred.get(i, 0) + 1
+            return
+        if self.sent[i] != self.version:
+            # Ordered before the collect: calls from one caller run in submission order.
+            self.actors[i].set_weights.remote(self.weights_ref, self.version)
+            self.sent[i] = self.version
+        self.pending[self.actors[i].collect_bytes.remote()] = i
+
+    def _probe(self, i: int) -> None:
+        self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i
+
+    def _on_probe(self, ref: Any) -> None:
+        i = self.probes.pop(ref)
+        try:
+            node = self.ray.get(ref)
+        except self._errors:
+            if time.monotonic() - self.recovering[i] > self.recovery_timeout_s:
+                raise RuntimeError(
+                    f"actor {i} has not come back {self.recovery_timeout_s:.0f} s after it "
+                    "died; check the Ray logs (ray logs / /tmp/ray/session_latest)") from None
+            self._probe_at[i] = time.monotonic() + self.PROBE_INTERVAL_S
+            return
+        self.node_ids[i] = node
+        del self.recovering[i]
+        for _ in range(self.deferred.pop(i, 0)):
+            self.submit(i)
+
+    def wait(self) -> Result:
+        t0 = time.perf_counter()
+        while True:
+            now = time.monotonic()
+            for i, at in list(self._probe_at.items()):
+                if at <= now:
+                    del self._probe_at[i]
+                    self._probe(i)
+            refs = [*self.pending, *self.probes]
+            timeout = (max(0.0, min(self._probe_at.values()) - now) if self._probe_at
+                       else None)
+            if not refs:
+                if timeout is None:
+                    raise RuntimeError("wait() with no collect call in flight; submit() first")
+                time.sleep(timeout)
+                continue
+            ready, _ = self.ray.wait(refs, num_returns=1, timeout=timeout)
+            if not ready:
+                continue
+            ref = ready[0]
+            if ref in self.probes:
+                self._on_probe(ref)
+                continue
+            i = self.pending.pop(ref)
+            try:
+                payload = self.ray.get(ref)
+            except self._errors as e:
+                # The process is gone; Ray restarts it. Count it once, send weights again.
+                self.restarts[i] += 1
+                self.sent[i] = None
+                self.recovering[i] = time.monotonic()
+                self._probe(i)
+                return Result(i, DIED, error=e, wait_s=time.perf_counter() - t0)
+            except self.ray.exceptions.RayTaskError as e:
+                return Result(i, ERROR, error=e, wait_s=time.perf_counter() - t0)
+            return Result(i, OK, payload=payload, wait_s=time.perf_counter() - t0)
+
+    def _resolve_nodes(self, timeout_s: float) -> None:
+        if not self._node_refs:
+            return
+        refs = list(self._node_refs.values())
+        ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+        for i, ref in list(self._node_refs.items()):
+            if ref in ready:
+                try:
+                    self.node_ids[i] = self.ray.get(ref)
+                except self._errors:
+                    pass  # it died; its recovery probe records the new node
+                del self._node_refs[i]
+
+    def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
+        self._resolve_nodes(timeout_s=10.0 if with_stats else 0.0)
+        rows = [{"actor_id": i, "node_id": self.node_ids[i], "restarts": self.restarts[i]}
+                for i in range(self.n)]
+        if with_stats:
+            refs = [a.stats.remote() for a in self.actors]
+            for row, ref in zip(rows, refs, strict=True):
+                try:
+                    row["stats"] = self.ray.get(ref, timeout=30)
+                except Exception as e:  # a dead actor has no stats; say so
+                    row["stats"] = {"error": f"{type(e).__name__}: {e}"}
+        return rows
+
+    def kill(self, i: int) -> None:
+        """Kill actor ``i``'s process (Ray restarts it); for tests of the failure path."""
+        self.ray.kill(self.actors[i], no_restart=False)
+
+    def shutdown(self) -> None:
+        for a in self.actors:
+            try:
+                self.ray.kill(a, no_restart=True)
+            except Exception:
+                pass

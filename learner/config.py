@@ -1,0 +1,494 @@
+"""Training configuration: frozen dataclasses, one per concern, and their TOML layering.
+
+``TrainConfig`` composes :class:`PPOConfig` (the update), :class:`RolloutConfig` (collection),
+:class:`EnvSection` (scenario and env overrides, mapped onto ``envsim.EnvConfig``) and
+:class:`RunConfig` (where, how long, on what). Every field carries its help text, its type and
+its allowed range in the field metadata; constructing a section checks them, so an invalid
+config cannot exist and the error names the key, the value and the allowed range.
+
+Layering (:func:`resolve`): ``preset < --config FILE < CLI flags``. The resolved config is
+written to ``config.toml`` in the run directory (:func:`save`) and :func:`load` reads it back
+to the identical dataclass. TOML has no null, so optional fields use the string ``"none"``.
+
+Presets (:data:`PRESETS`):
+
+- ``paper``: the paper's Table 1 and Algorithm 1 as the PPO-PyTorch code it follows does them.
+- ``default``: the settings we expect to learn best (CleanRL / "37 implementation details" PPO
+  with the reward shaping of Long et al. 2018).
+
+Each value of both presets is explained where the preset is built (:func:`paper`,
+:func:`default`).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+NONE = "none"  # how an optional field says None in TOML and on the command line
+SECTIONS = ("ppo", "rollout", "env", "run")
+
+
+class ConfigError(ValueError):
+    """A config key is unknown, of the wrong type or out of range; the message names it."""
+
+
+def _f(default: Any, help: str, kind: str, *, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, choices: tuple[str, ...] | None = None,
+       optional: bool = False) -> Any:
+    """A config field: ``kind`` is int|float|bool|str|table; ``[lo, hi]`` (``(lo, hi]`` with
+    ``lo_open``) bounds numbers; ``optional`` admits None (``"none"`` in TOML)."""
+    meta = dict(help=help, kind=kind, lo=lo, hi=hi, lo_open=lo_open, choices=choices,
+                optional=optional)
+    if kind == "table":
+        return field(default_factory=lambda: dict(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _allowed(meta: Mapping[str, Any]) -> str:
+    if meta["choices"]:
+        text = " | ".join(meta["choices"])
+    elif meta["kind"] in ("int", "float"):
+        lo, hi = meta["lo"], meta["hi"]
+        left = "(" if meta["lo_open"] else "["
+        fmt = "d" if meta["kind"] == "int" else "g"
+        text = f"{meta['kind']} in {left}{lo:{fmt}}, {hi:{fmt}}]"
+    else:
+        text = meta["kind"]
+    return text + (f" or {NONE!r}" if meta["optional"] else "")
+
+
+def _check(section: str, obj: Any) -> None:
+    """Type-check, coerce int -> float and range-check every field of a section dataclass."""
+    for f in fields(obj):
+        meta, key, v = f.metadata, f"{section}.{f.name}", getattr(obj, f.name)
+        if meta["optional"] and (v is None or (isinstance(v, str) and v.lower() == NONE)):
+            object.__setattr__(obj, f.name, None)
+            continue
+        kind = meta["kind"]
+        bad = ConfigError(f"{key} = {v!r} is invalid; allowed: {_allowed(meta)}")
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise bad
+        elif kind == "str":
+            if not isinstance(v, str) or (meta["choices"] and v not in meta["choices"]):
+                raise bad
+        elif kind == "table":
+            if not isinstance(v, Mapping):
+                raise bad
+            object.__setattr__(obj, f.name, dict(v))
+        else:
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise bad
+            if kind == "int" and not isinstance(v, int):
+                raise bad
+            if kind == "float":
+                v = float(v)
+                object.__setattr__(obj, f.name, v)
+            lo, hi = meta["lo"], meta["hi"]
+            ok = math.isfinite(v) and (v > lo if meta["lo_open"] else v >= lo) and v <= hi
+            if not ok:
+                raise ConfigError(f"{key} = {v!r} is out of range; allowed: {_allowed(meta)}")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """The PPO update (what the learner does with a batch)."""
+
+    lr: float = _f(3e-4, "Adam learning rate", "float", lo=0.0, hi=1.0, lo_open=True)
+    adam_eps: float = _f(1e-5, "Adam epsilon (CleanRL/37 details: 1e-5; PyTorch default 1e-8)",
+                         "float", lo=0.0, hi=1.0, lo_open=True)
+    gamma: float = _f(0.99, "reward discount", "float", lo=0.0, hi=1.0)
+    gae_lambda: float | None = _f(0.95, "GAE lambda; 'none' = Monte-Carlo returns (the paper)",
+                                  "float", lo=0.0, hi=1.0, optional=True)
+    clip: float = _f(0.2, "PPO clip epsilon of the probability ratio", "float",
+                     lo=0.0, hi=1.0, lo_open=True)
+    epochs: int = _f(4, "optimisation epochs over each batch (the paper's K)", "int",
+                     lo=1, hi=1000)
+    minibatches: int = _f(8, "minibatches per epoch (1 = the full batch)", "int",
+                          lo=1, hi=65536)
+    ent_coef: float = _f(0.0, "entropy bonus coefficient", "float", lo=0.0, hi=1.0)
+    vf_coef: float = _f(0.5, "value loss coefficient", "float", lo=0.0, hi=100.0)
+    max_grad_norm: float | None = _f(0.5, "global gradient-norm clip; 'none' = no clipping",
+                                     "float", lo=0.0, hi=1e6, lo_open=True, optional=True)
+    normalize_advantages: bool = _f(True, "normalise advantages per minibatch", "bool")
+    learn_std: bool = _f(True, "learn a state-independent log-std (else fixed)", "bool")
+    init_log_std: float = _f(-1.0, "initial (or fixed) log-std of both action dimensions",
+                             "float", lo=-10.0, hi=2.0)
+    update_agent_steps: int = _f(4096, "agent-steps (samples) per update; whole fragments are "
+                                 "buffered until at least this many", "int", lo=1, hi=10**7)
+    target_kl: float | None = _f(None, "stop the epochs of an update early once approx_kl "
+                                 "exceeds this; 'none' = never", "float", lo=0.0, hi=10.0,
+                                 lo_open=True, optional=True)
+
+    def __post_init__(self) -> None:
+        _check("ppo", self)
+        if self.minibatches > self.update_agent_steps:
+            raise ConfigError(
+                f"ppo.minibatches = {self.minibatches} exceeds ppo.update_agent_steps = "
+                f"{self.update_agent_steps}; allowed: 1..update_agent_steps")
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Collection: how many actors and envs, fragment length, synchrony and policy lag."""
+
+    actors: int = _f(2, "rollout actors (Ray processes); 0 = one in-process worker, no Ray",
+                     "int", lo=0, hi=4096)
+    envs_per_actor: int = _f(2, "MuJoCo envs per actor", "int", lo=1, hi=256)
+    fragment_steps: int = _f(128, "env steps per collected fragment (T)", "int",
+                             lo=1, hi=100_000)
+    sync: bool = _f(False, "strictly synchronous: every actor collects with the same policy "
+                    "version, then one update (exact on-policy, Algorithm 1)", "bool")
+    max_policy_lag: int = _f(4, "drop batches whose acting policy is more than this many "
+                             "versions behind the learner", "int", lo=0, hi=1_000_000)
+    inflight_per_actor: int = _f(1, "collect calls queued per actor (backpressure)", "int",
+                                 lo=1, hi=16)
+
+    def __post_init__(self) -> None:
+        _check("rollout", self)
+
+
+COLLISION_ENDS = ("episode", "agent")
+
+
+@dataclass(frozen=True)
+class EnvSection:
+    """The scenario and the env overrides; :func:`build_env` maps these onto
+    ``envsim.EnvConfig`` (``reward`` onto ``envsim.RewardConfig``, ``camera`` onto
+    ``envsim.CameraConfig``) and names any key envsim rejects."""
+
+    scenario: str = _f("square", "built-in scenario (square | circle | random) or a TOML path",
+                       "str")
+    scenario_kwargs: dict = _f({}, "options of the scenario generator, e.g. jitter = true",
+                               "table")
+    max_steps: int = _f(1000, "episode truncation (the paper's Max Timesteps)", "int",
+                        lo=1, hi=10**7)
+    collision_ends: str = _f("episode", "a collision ends the episode for every robot of the "
+                             "env (the paper) or only for the robot that collided",
+                             "str", choices=COLLISION_ENDS)
+    reward: dict = _f({}, "envsim RewardConfig fields, e.g. progress_weight = 2.5", "table")
+    camera: dict = _f({}, "envsim CameraConfig fields, e.g. render_scale = 10", "table")
+
+    def __post_init__(self) -> None:
+        _check("env", self)
+
+
+DEVICES = ("auto", "cpu", "cuda")
+GL_BACKENDS = ("egl", "osmesa")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Where the run writes, how long it runs, and on what."""
+
+    run_dir: str = _f("", "run directory; empty = runs/<UTC timestamp>", "str")
+    total_steps: int = _f(2_000_000, "stop after this many trained agent-steps", "int",
+                          lo=1, hi=10**12)
+    seed: int = _f(0, "seed of the learner and (offset per actor) of the envs", "int",
+                   lo=0, hi=2**31 - 1)
+    device: str = _f("auto", "learner device; auto = cuda if available", "str", choices=DEVICES)
+    checkpoint_every: int = _f(10, "write a checkpoint every N updates (and at the end)", "int",
+                               lo=1, hi=10**7)
+    keep_checkpoints: int = _f(5, "numbered checkpoints kept; 0 = keep all", "int",
+                               lo=0, hi=10**7)
+    address: str | None = _f(None, "Ray address; 'none' = embedded local Ray, 'auto' or "
+                             "HOST:PORT joins a cluster", "str", optional=True)
+    mujoco_gl: str = _f("egl", "MUJOCO_GL of the rollout actors", "str", choices=GL_BACKENDS)
+    learner_threads: int = _f(0, "torch CPU threads of the learner; 0 = torch default", "int",
+                              lo=0, hi=1024)
+
+    def __post_init__(self) -> None:
+        _check("run", self)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run needs; ``preset`` records which preset it was layered on."""
+
+    preset: str = "default"
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    env: EnvSection = field(default_factory=EnvSection)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"preset = {self.preset!r} is invalid; allowed: "
+                              f"{' | '.join(PRESETS)}")
+
+
+# --------------------------------------------------------------------------- presets
+
+
+def paper() -> TrainConfig:
+    """The paper's Table 1 and Algorithm 1, as the PPO-PyTorch code it follows runs them.
+
+    - clip 0.2, lr 3e-4, gamma 0.99: Table 1. Adam epsilon 1e-8: PyTorch's default, which
+      PPO-PyTorch uses.
+    - Monte-Carlo returns (``gae_lambda = none``): Algorithm 1, "Calculate Monte-Carlo estimate
+      of rewards". Unlike PPO-PyTorch, a fragment cut mid-episode bootstraps with the acting
+      policy's value instead of being treated as an episode end (the buffer is cut every 100
+      steps while episodes last up to 1000), and returns are not normalised per batch
+      (normalised returns would not match the bootstrapped values' scale).
+    - fixed sigma 0.1 (``learn_std = false``, ``init_log_std = log 0.1``): Table 1.
+    - update every 100 timesteps x 4 robots = 400 agent-steps (Table 1 "Update Timesteps" with
+      4x as many experiences per step, Section 2.2); one env of 4 robots, fragments of 100.
+    - K = 80 epochs on the full batch (``minibatches = 1``), no gradient clipping, no advantage
+      normalisation: PPO-PyTorch. Its entropy coefficient 0.01 and value coefficient 0.5 are
+      kept; with a fixed sigma the entropy is a constant and has no gradient.
+    - strictly synchronous collection: Algorithm 1 is exactly on-policy.
+    - reward: Equations 1-4 with weight 1 on progress and rotation, no threshold; a collision
+      ends the episode for every robot; truncation at 1000 steps; the square scenario without
+      noise (Section 4: "no noise in the starting or goal positions").
+    - total: E = 250 episodes x 1000 steps x 4 robots = 1e6 agent-steps at most.
+    """
+    return TrainConfig(
+        preset="paper",
+        ppo=PPOConfig(lr=3e-4, adam_eps=1e-8, gamma=0.99, gae_lambda=None, clip=0.2, epochs=80,
+                      minibatches=1, ent_coef=0.01, vf_coef=0.5, max_grad_norm=None,
+                      normalize_advantages=False, learn_std=False,
+                      init_log_std=math.log(0.1), update_agent_steps=400, target_kl=None),
+        rollout=RolloutConfig(actors=1, envs_per_actor=1, fragment_steps=100, sync=True,
+                              max_policy_lag=0, inflight_per_actor=1),
+        env=EnvSection(scenario="square", scenario_kwargs={}, max_steps=1000,
+                       collision_ends="episode",
+                       reward=dict(goal_reward=15.0, goal_radius_m=0.1, progress_weight=1.0,
+                                   collision_reward=-15.0, rotation_weight=1.0,
+                                   rotation_threshold=0.0),
+                       camera={}),
+        run=RunConfig(total_steps=1_000_000),
+    )
+
+
+def default() -> TrainConfig:
+    """The settings we expect to learn best.
+
+    - GAE with lambda 0.95, advantage normalisation per minibatch, 4 epochs x 8 minibatches,
+      global gradient clip 0.5, Adam epsilon 1e-5, value coefficient 0.5, no entropy bonus:
+      CleanRL's ``ppo_continuous_action.py`` and "The 37 implementation details of PPO"
+      (Huang et al. 2022), with fewer epochs because a depth sample costs much more than a
+      MuJoCo-state sample and 4096-sample batches already hold 32 fragments.
+    - learned state-independent log-std starting at -1 (sigma 0.37, about a third of the
+      linear range): enough exploration for a robot to discover the goal, and it can shrink.
+    - progress weight 2.5, rotation penalty 0.1 |omega| only above 0.7 rad/s: Long et al. 2018
+      ("Towards optimally decentralized multi-robot collision avoidance via deep RL"); the
+      paper's own conclusion (Section 4) is that its unthresholded rotation penalty and weak
+      progress term made the robots spin.
+    - a collision ends only the robot that collided: the other robots keep learning from the
+      rest of their episode instead of being reset.
+    - jittered square (+-0.3 m starts and goals, +-0.2 rad headings): Section 4 asks for more
+      stochasticity so the policy does not memorise one scene.
+    - asynchronous collection, 2 actors x 2 envs x 128-step fragments (4 robots each), lag of
+      at most 4 versions: throughput without going far off-policy.
+    """
+    return TrainConfig(
+        preset="default",
+        ppo=PPOConfig(),
+        rollout=RolloutConfig(),
+        env=EnvSection(scenario="square", scenario_kwargs={"jitter": True}, max_steps=1000,
+                       collision_ends="agent",
+                       reward=dict(progress_weight=2.5, rotation_weight=0.1,
+                                   rotation_threshold=0.7),
+                       camera={}),
+        run=RunConfig(),
+    )
+
+
+PRESETS = {"default": default, "paper": paper}
+
+
+def preset(name: str) -> TrainConfig:
+    """The named preset (``paper`` or ``default``)."""
+    if name not in PRESETS:
+        raise ConfigError(f"preset = {name!r} is invalid; allowed: {' | '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+# --------------------------------------------------------------------------- env bridge
+
+
+def build_env(env: EnvSection) -> tuple[Any, Any]:
+    """``(envsim.EnvConfig, envsim.ScenarioSpec)`` of an env section, checked by envsim.
+
+    envsim is imported here, not at module level, so reading a config does not load MuJoCo.
+    Any value envsim rejects becomes a :class:`ConfigError` naming the ``env.`` key.
+    """
+    import envsim
+
+    def wrap(where: str, e: Exception) -> ConfigError:
+        return ConfigError(f"{where}: {e}")
+
+    try:
+        camera = envsim.CameraConfig(**env.camera)
+    except (TypeError, ValueError) as e:
+        raise wrap(f"env.camera = {env.camera!r}", e) from None
+    try:
+        reward = envsim.RewardConfig(**env.reward)
+    except (TypeError, ValueError) as e:
+        raise wrap(f"env.reward = {env.reward!r}", e) from None
+    try:
+        cfg = envsim.EnvConfig(camera=camera, reward=reward, max_steps=env.max_steps,
+                               collision_ends=env.collision_ends)
+    except (TypeError, ValueError) as e:
+        raise wrap("env", e) from None
+    try:
+        spec = envsim.build_scenario(env.scenario, **env.scenario_kwargs)
+    except (TypeError, ValueError) as e:
+        raise wrap(f"env.scenario = {env.scenario!r}, env.scenario_kwargs = "
+                   f"{env.scenario_kwargs!r}", e) from None
+    return cfg, spec
+
+
+# --------------------------------------------------------------------------- layering
+
+
+def apply(cfg: TrainConfig, raw: Mapping[str, Any], source: str = "<overrides>") -> TrainConfig:
+    """``cfg`` with the values of a parsed TOML mapping (``{section: {key: value}}``) applied.
+
+    Tables (``env.reward``, ``env.scenario_kwargs``, ``env.camera``) merge key by key. Unknown
+    sections or keys raise :class:`ConfigError` naming them and ``source``.
+    """
+    top = set(SECTIONS) | {"preset"}
+    extra = set(raw) - top
+    if extra:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(sorted(extra))}; "
+                          f"allowed: {', '.join(sorted(top))}")
+    changes: dict[str, Any] = {}
+    for name in SECTIONS:
+        if name not in raw:
+            continue
+        values = raw[name]
+        section = getattr(cfg, name)
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"{source}: {name} must be a table ([{name}])")
+        known = {f.name: f for f in fields(section)}
+        unknown = set(values) - set(known)
+        if unknown:
+            raise ConfigError(
+                f"{source}: unknown key(s) {', '.join(f'{name}.{k}' for k in sorted(unknown))};"
+                f" allowed: {', '.join(sorted(known))}")
+        new = {}
+        for k, v in values.items():
+            if isinstance(v, _Whole):
+                v = dict(v)
+            elif known[k].metadata["kind"] == "table" and isinstance(v, Mapping):
+                v = {**getattr(section, k), **v}
+            new[k] = v
+        try:
+            changes[name] = replace(section, **new)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+    if "preset" in raw:
+        changes["preset"] = raw["preset"]
+    try:
+        return replace(cfg, **changes)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML config file, with a clear error when it is missing or malformed."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+
+
+def parse_assignment(text: str) -> dict[str, Any]:
+    """``"ppo.lr=1e-4"`` -> ``{"ppo": {"lr": 1e-4}}``. The value is read as TOML (numbers,
+    booleans, quoted strings, inline tables); anything else is taken as a bare string."""
+    key, sep, value = text.partition("=")
+    parts = key.strip().split(".")
+    if not sep or len(parts) < 2 or not all(parts):
+        raise ConfigError(f"--set {text!r} must look like SECTION.KEY=VALUE, e.g. ppo.lr=1e-4")
+    try:
+        parsed: Any = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    out: dict[str, Any] = {}
+    node = out
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = parsed
+    return out
+
+
+def merge(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep merge of two nested mappings, ``b`` winning."""
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k),
+                                                                            Mapping) else v
+    return out
+
+
+def resolve(preset_name: str = "default", config_file: str | Path | None = None,
+            overrides: Mapping[str, Any] | None = None,
+            base: TrainConfig | None = None) -> TrainConfig:
+    """Layer ``preset < config_file < overrides`` (or ``base`` instead of the preset, for
+    ``--resume``). A ``preset`` key in the file picks the preset when ``preset_name`` is None.
+    """
+    file_raw = load_toml(config_file) if config_file is not None else {}
+    if base is None:
+        name = preset_name if preset_name is not None else file_raw.get("preset", "default")
+        base = preset(name)
+        file_raw = {k: v for k, v in file_raw.items() if k != "preset"}
+        base = replace(base, preset=name)
+    cfg = apply(base, file_raw, str(config_file)) if file_raw else base
+    if overrides:
+        cfg = apply(cfg, overrides, "command line")
+    return cfg
+
+
+# --------------------------------------------------------------------------- save / load
+
+
+def to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """A TOML-ready dict: None becomes ``"none"``."""
+    def clean(d: dict[str, Any]) -> dict[str, Any]:
+        return {k: (NONE if v is None else v) for k, v in d.items()}
+
+    raw = asdict(cfg)
+    return {"preset": raw["preset"], **{s: clean(raw[s]) for s in SECTIONS}}
+
+
+def dumps(cfg: TrainConfig) -> str:
+    """The resolved config as TOML text."""
+    return tomli_w.dumps(to_dict(cfg))
+
+
+def save(cfg: TrainConfig, path: str | Path) -> None:
+    """Write the resolved config to ``path`` (normally ``<run_dir>/config.toml``)."""
+    Path(path).write_text(dumps(cfg))
+
+
+def load(path: str | Path) -> TrainConfig:
+    """Read a resolved config back. Every key is present, so the preset only supplies the
+    dataclass shape; the result equals the config that was saved."""
+    raw = load_toml(path)
+    name = raw.get("preset", "default")
+    # A saved table is complete: wrap it so apply() replaces the preset's instead of merging.
+    whole = {s: {k: _Whole(v) if isinstance(v, Mapping) else v for k, v in raw[s].items()}
+             for s in SECTIONS if isinstance(raw.get(s), Mapping)}
+    return apply(preset(name), {**raw, **whole}, str(path))
+
+
+class _Whole(dict):
+    """A table that replaces the preset's table instead of merging into it."""
+
+
+def help_text(section: str, key: str) -> str:
+    """The help of a field with its allowed values (used by ``--help``)."""
+    cls = {"ppo": PPOConfig, "rollout": RolloutConfig, "env": EnvSection, "run": RunConfig}
+    f = {f.name: f for f in fields(cls[section])}[key]
+    return f"{f.metadata['help']} ({_allowed(f.metadata)})"

@@ -1,0 +1,197 @@
+"""The PPO learner: a plain object (no Ray inside) that turns batches into new weights.
+
+It owns the ``actors.PolicyNet``, the Adam optimiser, a torch generator for minibatch order
+and the version counter (one version per update; version 0 is the initial weights). The Ray
+orchestration in :mod:`learner.main` is a thin loop around :meth:`Learner.train`, so the whole
+algorithm runs and is tested in one process (Sample Factory's ``Learner`` vs
+``LearnerWorker`` split).
+
+The update reads top to bottom like CleanRL's ``ppo_continuous_action.py``: advantages per
+batch, flatten, then epochs x minibatches of clipped-surrogate + value - entropy, gradient
+clipping, and the diagnostics logged under ``losses/``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from actors import PolicyNet, state_dict_to_numpy
+from learner import ppo
+from learner.config import PPOConfig
+from learner.samples import Samples, flatten
+
+STATE_FORMAT = "depthswarm.Learner"
+STATE_VERSION = 1
+
+
+class Learner:
+    """PPO on a shared ``PolicyNet``.
+
+    Args:
+        depth_spec: the env's ``envsim.DepthSpec`` (image size, history, range).
+        cfg: the PPO settings.
+        device: a torch device string (``"cpu"``, ``"cuda"``); resolve ``auto`` before.
+        seed: seeds the initial weights and the minibatch order.
+    """
+
+    def __init__(self, depth_spec: Any, cfg: PPOConfig, device: str = "cpu", seed: int = 0):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        torch.manual_seed(seed)
+        self.net = PolicyNet(depth_spec, learn_std=cfg.learn_std,
+                             init_log_std=cfg.init_log_std).to(self.device)
+        # Adam epsilon 1e-5 in the default preset (37 details, core detail 3).
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+        self.generator = torch.Generator().manual_seed(seed + 1)
+        self.version = 0
+        self.agent_steps = 0  # rows trained on, summed over updates
+
+    # ------------------------------------------------------------------ weights
+
+    def weights(self) -> tuple[dict[str, np.ndarray], int]:
+        """The current weights as numpy arrays (what goes into the object store) and their
+        version."""
+        return state_dict_to_numpy(self.net), self.version
+
+    # ------------------------------------------------------------------ update
+
+    def train(self, batches: list) -> dict[str, float]:
+        """One PPO update on decoded ``TrajectoryBatch``es; bumps :attr:`version`.
+
+        Returns the diagnostics: ``losses/*`` (policy, value, entropy, approx_kl,
+        old_approx_kl, clipfrac, explained_variance, grad_norm), ``policy/*`` (std), the policy
+        lag of the batches (``policy_lag_mean``, ``policy_lag_max``) and timings.
+        """
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        batches = [b for b in batches if b.n_rows > 0]
+        if not batches:
+            raise ValueError("train() needs at least one batch with rows")
+        s = flatten(batches, cfg.gamma, cfg.gae_lambda)
+        lag = self.version - s.policy_version
+        t_prep = time.perf_counter() - t0
+
+        data = self._to_device(s)
+        n = s.n
+        mb_parts = min(cfg.minibatches, n)
+        sums: dict[str, float] = {}
+        count = 0
+        epochs_run = 0
+        approx_kl = 0.0
+        self.net.train()
+        for _epoch in range(cfg.epochs):
+            epochs_run += 1
+            perm = torch.randperm(n, generator=self.generator)
+            epoch_kl = []
+            for mb in torch.tensor_split(perm, mb_parts):
+                mb = mb.to(self.device)
+                stats = self._minibatch_step(data, mb)
+                epoch_kl.append(stats["losses/approx_kl"])
+                for k, v in stats.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+            approx_kl = float(np.mean(epoch_kl))
+            # Early stop on KL (CleanRL's target_kl, checked after each epoch).
+            if cfg.target_kl is not None and approx_kl > cfg.target_kl:
+                break
+
+        self.version += 1
+        self.agent_steps += n
+        dt = time.perf_counter() - t0
+        out = {k: v / count for k, v in sums.items()}
+        out["losses/approx_kl"] = approx_kl  # the last epoch's mean (CleanRL logs the last)
+        out["losses/explained_variance"] = ppo.explained_variance(s.value, s.returns)
+        std = self.net.log_std.detach().exp().cpu().numpy()
+        out.update({
+            "policy/std_linear": float(std[0]),
+            "policy/std_angular": float(std[1]),
+            "policy/advantage_mean": float(s.advantages.mean()),
+            "policy/return_mean": float(s.returns.mean()),
+            "policy/epochs_run": float(epochs_run),
+            "policy_lag_mean": float(lag.mean()),
+            "policy_lag_max": float(lag.max()),
+            "learner/samples": float(n),
+            "learner/update_s": dt,
+            "learner/prepare_s": t_prep,
+            "learner/samples_per_s": n * epochs_run / dt if dt > 0 else 0.0,
+        })
+        return out
+
+    def _to_device(self, s: Samples) -> dict[str, torch.Tensor]:
+        import envsim  # the one shared mm -> m conversion
+
+        dev = self.device
+
+        def t(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
+
+        adv = torch.from_numpy(s.advantages).to(dev)
+        return {
+            "frames_m": t(envsim.depth_mm_to_m(s.frames_mm)),
+            "history_index": t(s.history_index),
+            "velocity": t(s.velocity), "goal": t(s.goal), "action": t(s.action),
+            "logp": t(s.logp), "advantages": adv, "returns": t(s.returns),
+        }
+
+    def _minibatch_step(self, d: dict[str, torch.Tensor], mb: torch.Tensor) -> dict[str, float]:
+        cfg = self.cfg
+        depth_m = d["frames_m"][d["history_index"][mb]]  # (M, history, H, W), gathered here
+        new_logp, ent, new_value = self.net.evaluate_actions(
+            depth_m, d["velocity"][mb], d["goal"][mb], d["action"][mb])
+        adv = d["advantages"][mb]
+        if cfg.normalize_advantages:
+            adv = ppo.normalize(adv)
+        pg_loss, ratio, logratio = ppo.clipped_surrogate(new_logp, d["logp"][mb], adv, cfg.clip)
+        v_loss = ppo.value_loss(new_value, d["returns"][mb])
+        entropy = ent.mean()
+        loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        # Global gradient clipping (37 details, core detail 11); inf only measures the norm.
+        max_norm = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), max_norm)
+        self.optimizer.step()
+        with torch.no_grad():
+            old_kl = (-logratio).mean()  # the naive estimator, logged next to the unbiased one
+            return {
+                "losses/policy_loss": pg_loss.item(),
+                "losses/value_loss": v_loss.item(),
+                "losses/entropy": entropy.item(),
+                "losses/total": loss.item(),
+                "losses/approx_kl": ppo.approx_kl(logratio).item(),
+                "losses/old_approx_kl": old_kl.item(),
+                "losses/clipfrac": ppo.clipfrac(ratio, cfg.clip).item(),
+                "losses/grad_norm": float(grad_norm),
+            }
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: weights, optimiser, generator, counters.
+        Only tensors, numbers and strings, so ``torch.load(weights_only=True)`` reads it."""
+        return {
+            "format": STATE_FORMAT,
+            "format_version": STATE_VERSION,
+            "net": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "version": self.version,
+            "agent_steps": self.agent_steps,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; a state of another format raises ``ValueError``."""
+        if state.get("format") != STATE_FORMAT or state.get("format_version") != STATE_VERSION:
+            raise ValueError(
+                f"learner state has format {state.get('format')!r} version "
+                f"{state.get('format_version')!r}; expected {STATE_FORMAT!r} {STATE_VERSION}")
+        self.net.load_state_dict(state["net"], strict=True)
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.version = int(state["version"])
+        self.agent_steps = int(state["agent_steps"])

@@ -1,0 +1,246 @@
+"""``python -m learner.main``: train the shared depth policy with PPO on Ray.
+
+Everything is validated before Ray starts: the config layers (``--preset < --config FILE <
+flags``), the env settings (by envsim itself), the device and the run directory. Then it
+starts an embedded local Ray (no ``--address``) or joins a cluster (``--address auto`` or
+``HOST:PORT``), launches the rollout actors and runs :class:`learner.trainer.Trainer`.
+``--actors 0`` runs one in-process worker and no Ray at all (tests, debugging, profiling).
+
+Examples::
+
+    python -m learner.main --actors 2 --total-steps 200000
+    python -m learner.main --preset paper --actors 1
+    python -m learner.main --config my.toml --set ppo.lr=1e-4 --run-dir runs/lr1e-4
+    python -m learner.main --run-dir runs/lr1e-4 --resume --total-steps 400000
+    python -m learner.main --address auto --actors 32 --envs-per-actor 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from learner import checkpoint as ckpt
+from learner import config as C
+
+# flag -> (section, key) of the config it sets
+FLAG_KEYS = {
+    "actors": ("rollout", "actors"),
+    "envs_per_actor": ("rollout", "envs_per_actor"),
+    "fragment_steps": ("rollout", "fragment_steps"),
+    "sync": ("rollout", "sync"),
+    "update_agent_steps": ("ppo", "update_agent_steps"),
+    "total_steps": ("run", "total_steps"),
+    "run_dir": ("run", "run_dir"),
+    "seed": ("run", "seed"),
+    "device": ("run", "device"),
+    "address": ("run", "address"),
+    "checkpoint_every": ("run", "checkpoint_every"),
+    "mujoco_gl": ("run", "mujoco_gl"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    h = C.help_text
+    p = argparse.ArgumentParser(
+        prog="python -m learner.main",
+        description="Train robots to avoid each other from depth cameras: PPO on Ray with "
+                    "MuJoCo rollout actors. Options layer as --preset < --config FILE < flags; "
+                    "every flag is also a key of the TOML config (see --print-config).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("Examples::", 1)[1])
+    g = p.add_argument_group("what to run")
+    g.add_argument("--preset", choices=sorted(C.PRESETS), default=None,
+                   help="base settings: 'paper' = the paper's Table 1 and reward, 'default' = "
+                        "the settings that learn best (default: the --config file's preset "
+                        "key, else 'default')")
+    g.add_argument("--config", metavar="FILE", default=None,
+                   help="TOML file with [ppo] [rollout] [env] [run] tables, layered over the "
+                        "preset")
+    g.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="any config key, e.g. --set ppo.lr=1e-4 --set env.reward."
+                        "progress_weight=2 (repeatable; applied after the other flags)")
+    g.add_argument("--print-config", action="store_true",
+                   help="print the resolved config as TOML and exit without training")
+    g = p.add_argument_group("collection")
+    g.add_argument("--actors", type=int, help=h("rollout", "actors"))
+    g.add_argument("--envs-per-actor", type=int, help=h("rollout", "envs_per_actor"))
+    g.add_argument("--fragment-steps", type=int, help=h("rollout", "fragment_steps"))
+    g.add_argument("--sync", action=argparse.BooleanOptionalAction, default=None,
+                   help=h("rollout", "sync") + "; --no-sync = asynchronous")
+    g.add_argument("--update-agent-steps", type=int, help=h("ppo", "update_agent_steps"))
+    g = p.add_argument_group("run")
+    g.add_argument("--total-steps", type=int, help=h("run", "total_steps"))
+    g.add_argument("--run-dir", help=h("run", "run_dir"))
+    g.add_argument("--resume", action="store_true",
+                   help="continue the run in --run-dir from its newest good checkpoint, with "
+                        "its saved config.toml as the base (flags may still change e.g. "
+                        "--total-steps)")
+    g.add_argument("--seed", type=int, help=h("run", "seed"))
+    g.add_argument("--device", choices=C.DEVICES, help=h("run", "device"))
+    g.add_argument("--checkpoint-every", type=int, help=h("run", "checkpoint_every"))
+    g.add_argument("--quiet", action="store_true", help="no progress output")
+    g = p.add_argument_group("cluster")
+    g.add_argument("--address", help=h("run", "address"))
+    g.add_argument("--mujoco-gl", choices=C.GL_BACKENDS, help=h("run", "mujoco_gl"))
+    return p
+
+
+def resolve_args(args: argparse.Namespace) -> C.TrainConfig:
+    """The config the flags describe (raises ConfigError naming any bad key)."""
+    overrides: dict[str, Any] = {}
+    for flag, (section, key) in FLAG_KEYS.items():
+        v = getattr(args, flag)
+        if v is not None:
+            overrides.setdefault(section, {})[key] = v
+    for item in args.set:
+        overrides = C.merge(overrides, C.parse_assignment(item))
+    if args.resume:
+        if args.preset is not None:
+            raise C.ConfigError("--preset cannot be combined with --resume: a resumed run "
+                                "keeps the config saved in its run directory")
+        if not args.run_dir:
+            raise C.ConfigError("--resume needs --run-dir: the directory of the run to continue")
+        saved = Path(args.run_dir) / "config.toml"
+        if not saved.is_file():
+            raise C.ConfigError(f"--resume: {str(saved)!r} does not exist; is "
+                                f"{args.run_dir!r} a run directory?")
+        return C.resolve(None, args.config, overrides, base=C.load(saved))
+    cfg = C.resolve(args.preset, args.config, overrides)
+    if not cfg.run.run_dir:
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
+        cfg = C.apply(cfg, {"run": {"run_dir": str(Path("runs") / stamp)}})
+    return cfg
+
+
+def check_run_dir(cfg: C.TrainConfig, resume: bool) -> dict[str, Any] | None:
+    """Refuse to overwrite a run; on resume, load the newest good checkpoint."""
+    path = Path(cfg.run.run_dir)
+    if resume:
+        try:
+            state, where, skipped = ckpt.load_latest(path / "checkpoints")
+        except ckpt.CheckpointError as e:
+            raise C.ConfigError(f"--resume: {e}") from None
+        for s in skipped:
+            print(f"[warn] skipped a damaged checkpoint: {s}", file=sys.stderr)
+        print(f"[resume] from {where} (update {state['update']})", file=sys.stderr)
+        return state
+    if (path / "config.toml").exists() or (path / "checkpoints").exists():
+        raise C.ConfigError(f"run.run_dir = {str(path)!r} already holds a run; pass --resume "
+                            "to continue it, or choose another --run-dir")
+    return None
+
+
+def validate(argv: list[str] | None = None):
+    """Parse and check everything that can be checked without Ray.
+
+    Returns ``(args, cfg, env_config, scenario_spec, device, resume_state)``."""
+    args = build_parser().parse_args(argv)
+    cfg = resolve_args(args)
+    if cfg.rollout.sync and cfg.rollout.inflight_per_actor != 1:
+        raise C.ConfigError("rollout.inflight_per_actor must be 1 with rollout.sync = true "
+                            f"(got {cfg.rollout.inflight_per_actor})")
+    os.environ.setdefault("MUJOCO_GL", cfg.run.mujoco_gl)  # before envsim imports mujoco
+    env_cfg, spec = C.build_env(cfg.env)
+    from learner.trainer import resolve_device
+
+    device = resolve_device(cfg.run.device)
+    state = None if args.print_config else check_run_dir(cfg, args.resume)
+    if state is not None:
+        saved = C.load(Path(cfg.run.run_dir) / "config.toml")
+        if saved.ppo.learn_std != cfg.ppo.learn_std:
+            raise C.ConfigError("ppo.learn_std cannot change on --resume (the network differs)")
+    return args, cfg, env_cfg, spec, device, state
+
+
+def _start_ray(cfg: C.TrainConfig) -> Any:
+    import ray
+
+    if cfg.run.address is None:
+        ray.init(num_cpus=max(1, cfg.rollout.actors), include_dashboard=False,
+                 log_to_driver=True, configure_logging=True, logging_level="WARNING")
+    else:
+        ray.init(address=cfg.run.address, logging_level="WARNING")
+    return ray
+
+
+def actor_env_vars(cfg: C.TrainConfig) -> dict[str, str]:
+    """Environment of the rollout actor processes."""
+    root = str(Path(__file__).resolve().parent.parent)
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    return {"MUJOCO_GL": cfg.run.mujoco_gl, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args, cfg, env_cfg, spec, device, state = validate(argv)
+    except C.ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(C.dumps(cfg), end="")
+        return 0
+
+    import torch
+
+    from learner.collect import RayCollector, SerialCollector
+    from learner.display import Display
+    from learner.learner import Learner
+    from learner.rundir import RunDir
+    from learner.trainer import Trainer, worker_seed
+
+    if cfg.run.learner_threads:
+        torch.set_num_threads(cfg.run.learner_threads)
+    run = RunDir(cfg.run.run_dir)
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo, device=device, seed=cfg.run.seed)
+    start_update = int(state["update"]) if state is not None else 0
+    seed = worker_seed(cfg.run.seed, start_update)
+    policy_config = {"learn_std": cfg.ppo.learn_std, "init_log_std": cfg.ppo.init_log_std}
+    r = cfg.rollout
+
+    def worker_kwargs(i: int) -> dict[str, Any]:
+        return dict(actor_id=i, env_config=env_cfg, scenario=spec, n_envs=r.envs_per_actor,
+                    fragment_steps=r.fragment_steps, seed=seed, policy_config=policy_config)
+
+    ray = None
+    if r.actors == 0:
+        from actors import RolloutWorker
+
+        collector: Any = SerialCollector(lambda i: RolloutWorker(**worker_kwargs(i)))
+    else:
+        ray = _start_ray(cfg)
+        collector = RayCollector(r.actors, worker_kwargs, actor_env_vars(cfg))
+    done_steps = int(state["learner"]["agent_steps"]) if state is not None else 0
+    display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
+    trainer = Trainer(cfg, run, learner, collector, spec.arena_side_m, display)
+    if state is not None:
+        trainer.load_state_dict(state)
+        run.truncate_metrics(start_update)
+    run.open_tensorboard(purge_step=start_update + 1 if state is not None else None)
+    run.write_actors(collector.info(), collector.mode)
+    try:
+        summary = trainer.train()
+    except KeyboardInterrupt:
+        print("\n[interrupted] checkpoint written; continue with --resume", file=sys.stderr)
+        return 130
+    finally:
+        display.close()
+        run.close()
+        collector.shutdown()
+        if ray is not None:
+            ray.shutdown()
+    print(f"[done] {summary['update']} updates, {summary['agent_steps']} agent-steps, "
+          f"{summary['wall_s']:.1f} s; bad batches {summary['bad_batches']}, stale "
+          f"{summary['stale_batches']}, actor restarts {summary['actor_restarts']}; "
+          f"run dir {cfg.run.run_dir}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

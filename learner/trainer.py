@@ -1,0 +1,257 @@
+"""The training loop: a thin process wrapper around the plain :class:`~learner.learner.Learner`.
+
+It moves bytes from a collector (Ray actors or one in-process worker) into the learner and the
+learner's weights back out, and keeps the books: decoding (a ``BatchFormatError`` drops the
+batch and counts it in ``bad_batches``), policy lag (a batch more than ``max_policy_lag``
+versions behind is dropped and counted in ``stale_batches``), actor deaths (counted in
+``actor_restarts``; the actor gets the latest weights again), metrics, checkpoints and plots.
+
+Two schedules:
+
+- asynchronous (default): every actor always has ``inflight_per_actor`` collect calls queued;
+  an update starts as soon as ``update_agent_steps`` rows are buffered, and the actor whose
+  batch completed the buffer is resubmitted after the update, with the new weights;
+- synchronous (``sync``): each round, every actor collects once with the same version; rounds
+  repeat until the buffer is full, then one update (exactly on-policy, Algorithm 1).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from actors import BatchFormatError, TrajectoryBatch
+from learner import checkpoint as ckpt
+from learner import config as C
+from learner.collect import DIED, ERROR, Result
+from learner.display import Display
+from learner.episodes import EpisodeLog
+from learner.learner import Learner
+from learner.plots import plot_all
+from learner.rundir import RunDir
+
+MAX_CONSECUTIVE_FAILURES = 5  # per actor, calls that raised (not deaths) before we give up
+COUNTERS = ("update", "batches", "bad_batches", "stale_batches", "actor_restarts",
+            "actor_errors", "wire_bytes", "wire_rows", "episodes")
+
+
+class Trainer:
+    """Runs one training job until ``run.total_steps`` agent-steps are trained.
+
+    Args:
+        cfg: the resolved config (already validated).
+        run: the run directory (created).
+        learner: the PPO learner.
+        collector: a :class:`~learner.collect.RayCollector` or
+            :class:`~learner.collect.SerialCollector`.
+        arena_side_m: for the trajectory figure.
+        display: progress output.
+    """
+
+    def __init__(self, cfg: C.TrainConfig, run: RunDir, learner: Learner, collector: Any,
+                 arena_side_m: float, display: Display):
+        self.cfg, self.run, self.learner, self.collector = cfg, run, learner, collector
+        self.arena_side_m = arena_side_m
+        self.display = display
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self.wall_s = 0.0  # summed over resumed sessions
+        self.episodes = EpisodeLog()
+        self.last_batches: list[TrajectoryBatch] = []
+        self.failures = [0] * collector.n
+        self._t0 = time.perf_counter()
+        self._wall_base = 0.0
+        self._t_last = self._t0
+        self._times = dict.fromkeys(("wait_s", "decode_s", "update_s", "publish_s"), 0.0)
+        self._last_ckpt = -1
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict[str, Any]:
+        """The checkpoint: learner state, counters, episodes and the resolved config."""
+        return {
+            "format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
+            "update": self.counters["update"],
+            "learner": self.learner.state_dict(),
+            "trainer": {"counters": dict(self.counters), "wall_s": self._wall_now(),
+                        "episodes": self.episodes.state_dict(),
+                        "restarts_per_actor": list(getattr(self.collector, "restarts", [0]))},
+            "config_toml": C.dumps(self.cfg),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint with the same counters and optimiser state."""
+        self.learner.load_state_dict(state["learner"])
+        tr = state["trainer"]
+        self.counters.update({k: int(v) for k, v in tr["counters"].items()})
+        self._wall_base = float(tr["wall_s"])
+        self.episodes.load_state_dict(tr["episodes"])
+        self._last_ckpt = self.counters["update"]
+
+    def _wall_now(self) -> float:
+        return self._wall_base + time.perf_counter() - self._t0
+
+    # ------------------------------------------------------------------ loop
+
+    def train(self) -> dict[str, Any]:
+        """Collect and update until the step budget is spent; then checkpoint and plot."""
+        self._t_last = time.perf_counter()
+        try:
+            self._publish()
+            if self.learner.agent_steps < self.cfg.run.total_steps:
+                self._loop_sync() if self.cfg.rollout.sync else self._loop_async()
+        finally:
+            self.finish()
+        return {"update": self.counters["update"], "agent_steps": self.learner.agent_steps,
+                "wall_s": self._wall_now(), **{k: self.counters[k] for k in COUNTERS}}
+
+    def _done(self) -> bool:
+        return self.learner.agent_steps >= self.cfg.run.total_steps
+
+    def _loop_async(self) -> None:
+        r = self.cfg.rollout
+        for i in range(self.collector.n):
+            for _ in range(r.inflight_per_actor):
+                self.collector.submit(i)
+        buffer: list[TrajectoryBatch] = []
+        while not self._done():
+            res = self.collector.wait()
+            batch = self._accept(res)
+            if batch is not None:
+                buffer.append(batch)
+                if sum(b.n_rows for b in buffer) >= self.cfg.ppo.update_agent_steps:
+                    self._update(buffer)
+                    buffer = []
+            if not self._done():
+                self.collector.submit(res.actor)
+
+    def _loop_sync(self) -> None:
+        n = self.collector.n
+        while not self._done():
+            buffer: list[TrajectoryBatch] = []
+            while sum(b.n_rows for b in buffer) < self.cfg.ppo.update_agent_steps:
+                for i in range(n):
+                    self.collector.submit(i)
+                for _ in range(n):
+                    batch = self._accept(self.collector.wait())
+                    if batch is not None:
+                        buffer.append(batch)
+            self._update(buffer)
+
+    # ------------------------------------------------------------------ one result
+
+    def _accept(self, res: Result) -> TrajectoryBatch | None:
+        """Decode and check one result; None when it is dropped (and counted)."""
+        c = self.counters
+        self._times["wait_s"] += res.wait_s
+        if res.kind == DIED:
+            c["actor_restarts"] += 1
+            self.display.message(f"[warn] actor {res.actor} died ({type(res.error).__name__}); "
+                                 "Ray restarts it and it gets the latest weights")
+            self.run.write_actors(self.collector.info(), self.collector.mode)
+            return None
+        if res.kind == ERROR:
+            c["actor_errors"] += 1
+            self.failures[res.actor] += 1
+            if self.failures[res.actor] >= MAX_CONSECUTIVE_FAILURES:
+                raise RuntimeError(
+                    f"actor {res.actor} failed {self.failures[res.actor]} collect calls in a "
+                    f"row; last error: {res.error}") from res.error
+            self.display.message(f"[warn] actor {res.actor} collect failed: {res.error}")
+            return None
+        self.failures[res.actor] = 0
+        t0 = time.perf_counter()
+        try:
+            batch = TrajectoryBatch.from_bytes(res.payload)
+        except BatchFormatError as e:
+            c["bad_batches"] += 1
+            self.display.message(f"[warn] dropped a bad batch from actor {res.actor}: {e}")
+            return None
+        finally:
+            self._times["decode_s"] += time.perf_counter() - t0
+        lag = self.learner.version - batch.policy_version
+        if batch.policy_version < 0 or lag > self.cfg.rollout.max_policy_lag:
+            c["stale_batches"] += 1
+            return None
+        c["batches"] += 1
+        c["wire_bytes"] += batch.nbytes_wire
+        c["wire_rows"] += batch.n_rows
+        c["episodes"] += self.episodes.add(batch, c["update"] + 1)
+        return batch
+
+    # ------------------------------------------------------------------ one update
+
+    def _publish(self) -> None:
+        t0 = time.perf_counter()
+        self.collector.publish(*self.learner.weights())
+        self._times["publish_s"] += time.perf_counter() - t0
+
+    def _update(self, buffer: list[TrajectoryBatch]) -> None:
+        c = self.counters
+        t0 = time.perf_counter()
+        m = self.learner.train(buffer)
+        self._times["update_s"] += time.perf_counter() - t0
+        c["update"] += 1
+        self._publish()
+        self.last_batches = buffer
+        now = time.perf_counter()
+        rows = sum(b.n_rows for b in buffer)
+        row = {
+            "update": c["update"],
+            "version": self.learner.version,
+            "agent_steps": self.learner.agent_steps,
+            "agent_steps_per_s": rows / max(now - self._t_last, 1e-9),
+            "episodes": c["episodes"],
+            **self.episodes.rolling(),
+            "policy_lag_mean": m.pop("policy_lag_mean"),
+            "policy_lag_max": m.pop("policy_lag_max"),
+            "batch_bytes_per_agent_step": c["wire_bytes"] / max(c["wire_rows"], 1),
+            "batches": c["batches"],
+            "bad_batches": c["bad_batches"],
+            "stale_batches": c["stale_batches"],
+            "actor_restarts": c["actor_restarts"],
+            "actor_errors": c["actor_errors"],
+            "wall_s": self._wall_now(),
+            **m,
+            **{f"time/{k}": v for k, v in self._times.items()},
+        }
+        self._t_last = now
+        self.run.log(row)
+        self.display.update(row)
+        if c["update"] % self.cfg.run.checkpoint_every == 0:
+            self.checkpoint()
+
+    # ------------------------------------------------------------------ end
+
+    def checkpoint(self) -> None:
+        ckpt.save_checkpoint(self.run.checkpoints, self.state_dict(),
+                             keep=self.cfg.run.keep_checkpoints)
+        self._last_ckpt = self.counters["update"]
+
+    def finish(self) -> None:
+        """Final checkpoint (if the last update has none), actors.json with stats, plots."""
+        if self._last_ckpt != self.counters["update"] or not ckpt.numbered(self.run.checkpoints):
+            self.checkpoint()
+        try:
+            self.run.write_actors(self.collector.info(with_stats=True), self.collector.mode)
+        except Exception as e:  # never lose the checkpoint and plots over a stats call
+            self.display.message(f"[warn] could not read actor stats: {e}")
+        plot_all(self.run.plots, self.episodes, self.last_batches, self.run.read_metrics(),
+                 self.arena_side_m)
+
+
+def resolve_device(device: str) -> str:
+    """``auto`` -> ``cuda`` when available, else ``cpu``; ``cuda`` without a GPU is an error."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise C.ConfigError("run.device = 'cuda' but torch sees no CUDA device; allowed here: "
+                            "cpu | auto")
+    return device
+
+
+def worker_seed(seed: int, update: int) -> int:
+    """Actor seeds differ per resume point, so a resumed run does not replay its episodes."""
+    return int(np.random.SeedSequence([seed, update]).generate_state(1)[0] % (2**31))

@@ -1,0 +1,154 @@
+"""The real CLI on real Ray (2 CPUs, 2 actors, real envs): the run directory contract."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import envsim
+from learner import checkpoint as ckpt
+from learner import config as C
+from learner.learner import Learner
+from learner.rundir import REQUIRED_METRICS, RunDir
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_DEDUP_LOGS": "0"}
+    return subprocess.run([sys.executable, "-m", "learner.main", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_help_explains_every_option():
+    out = cli("--help", timeout=60)
+    assert out.returncode == 0
+    for flag in ("--actors", "--address", "--envs-per-actor", "--total-steps", "--run-dir",
+                 "--resume", "--config", "--preset", "--seed", "--device", "--sync", "--set"):
+        assert flag in out.stdout, flag
+
+
+def test_bad_value_is_rejected_before_ray_starts(tmp_path):
+    out = cli("--actors", "2", "--set", "ppo.clip=3", "--run-dir", str(tmp_path / "r"),
+              timeout=60)
+    assert out.returncode == 2
+    assert "ppo.clip = 3" in out.stderr and "(0, 1]" in out.stderr
+    assert "Ray" not in out.stderr and not (tmp_path / "r").exists()
+
+
+def test_print_config_resolves_layers(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('preset = "paper"\n[ppo]\nepochs = 3\n')
+    out = cli("--config", str(f), "--seed", "5", "--print-config", timeout=60)
+    assert out.returncode == 0, out.stderr
+    (tmp_path / "resolved.toml").write_text(out.stdout)
+    cfg = C.load(tmp_path / "resolved.toml")
+    assert cfg.preset == "paper" and cfg.ppo.epochs == 3 and cfg.run.seed == 5
+
+
+@pytest.mark.slow
+def test_two_ray_actors_train_three_updates(tmp_path):
+    run_dir = tmp_path / "run"
+    out = cli("--actors", "2", "--envs-per-actor", "1", "--fragment-steps", "8",
+              "--update-agent-steps", "32", "--total-steps", "96", "--run-dir", str(run_dir),
+              "--checkpoint-every", "2", "--seed", "3",
+              "--set", "ppo.minibatches=2", "--set", "ppo.epochs=2")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "[done] 3 updates" in out.stdout
+
+    for name in ("config.toml", "metrics.jsonl", "actors.json", "checkpoints", "tb", "plots"):
+        assert (run_dir / name).exists(), name
+    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    pngs = {p.name for p in (run_dir / "plots").glob("*.png")}
+    assert {"reward_per_episode.png", "episode_length.png", "speed_distribution.png",
+            "trajectories.png"} <= pngs
+    cfg = C.load(run_dir / "config.toml")
+    assert cfg.rollout.actors == 2 and cfg.run.run_dir == str(run_dir)
+
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) >= 3
+    for r in rows:
+        for k in REQUIRED_METRICS:
+            assert k in r, k
+        assert r["bad_batches"] == 0 and r["actor_restarts"] == 0
+        assert r["batch_bytes_per_agent_step"] > 0 and r["agent_steps_per_s"] > 0
+        assert np.isfinite(r["losses/approx_kl"]) and r["policy_lag_mean"] >= 0
+    assert [r["update"] for r in rows] == list(range(1, len(rows) + 1))
+    assert rows[-1]["agent_steps"] >= 96
+
+    actors = json.loads((run_dir / "actors.json").read_text())
+    assert actors["mode"] == "ray" and len(actors["actors"]) == 2
+    for a in actors["actors"]:
+        assert a["node_id"] and a["restarts"] == 0
+        assert a["stats"]["policy_version"] >= 0  # learner weights, not the worker's own (-1)
+    # asynchronous: a slow actor may still be on version 0, but updated weights reached actors
+    assert max(a["stats"]["policy_version"] for a in actors["actors"]) > 0
+
+    names = {p.name for p in (run_dir / "checkpoints").iterdir()}
+    assert {"latest.pt", "ckpt_000002.pt", "ckpt_000003.pt"} <= names
+    state = ckpt.load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    assert state["update"] == 3
+    learner = Learner(envsim.CameraConfig().spec, cfg.ppo)
+    learner.load_state_dict(state["learner"])
+    assert learner.version == 3 and learner.agent_steps == rows[-1]["agent_steps"]
+
+
+class KillingCollector:
+    """A real RayCollector whose actor 0 is killed (``ray.kill``, Ray restarts it) when the
+    loop waits for the third result: the failure the trainer must survive."""
+
+    def __new__(cls, *args, **kw):
+        from learner.collect import RayCollector
+
+        class _Killing(RayCollector):
+            calls = 0
+
+            def wait(self):
+                self.calls += 1
+                if self.calls == 3:
+                    self.kill(0)
+                return super().wait()
+
+        return _Killing(*args, **kw)
+
+
+@pytest.mark.slow
+def test_sync_mode_survives_an_actor_dying(tmp_path):
+    import ray
+
+    from learner.display import Display
+    from learner.main import actor_env_vars
+    from learner.trainer import Trainer
+
+    cfg = C.resolve("default", None, {
+        "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 4, "sync": True,
+                    "max_policy_lag": 0},
+        "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
+        "run": {"run_dir": str(tmp_path / "run"), "total_steps": 96}})
+    env_cfg, spec = C.build_env(cfg.env)
+    run = RunDir(cfg.run.run_dir)
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        col = KillingCollector(2, lambda i: dict(
+            actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1, fragment_steps=4, seed=i,
+            policy_config={"learn_std": True, "init_log_std": -1.0}), actor_env_vars(cfg))
+        summary = Trainer(cfg, run, learner, col, spec.arena_side_m,
+                          Display(1, enabled=False)).train()
+        col.shutdown()
+    finally:
+        ray.shutdown()
+    assert summary["actor_restarts"] == 1 and summary["update"] == 3
+    rows = run.read_metrics()
+    assert all(r["policy_lag_mean"] == 0 for r in rows)  # sync: exactly on-policy
+    assert rows[-1]["actor_restarts"] == 1
+    actors = json.loads(run.actors.read_text())["actors"]
+    assert actors[0]["restarts"] == 1 and actors[1]["restarts"] == 0
+    assert actors[0]["stats"]["policy_version"] >= 2  # the restarted actor got weights again
