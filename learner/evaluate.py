@@ -1,0 +1,648 @@
+"""``python -m learner.evaluate``: run a checkpoint or a baseline on a scenario and score it.
+
+Every robot-episode ends in exactly one of three outcomes, so the three rates sum to 1:
+
+- **success**: the robot came within the goal radius of its goal;
+- **collision**: it touched another robot, a wall or an obstacle;
+- **timeout**: it was still driving after ``--max-steps`` steps.
+
+Evaluation always runs with ``collision_ends="agent"``: a collision removes only the robots
+that touched, and the others drive on, so every robot gets its own outcome (with the paper's
+``"episode"`` one collision would truncate everyone else and hide whether they would have made
+it). This is also the default preset's training setting.
+
+Other numbers:
+
+- ``extra_time_s``: over the successful robot-episodes, the mean of arrival time minus the
+  straight-line start-to-goal distance at the top speed of 1 m/s (the time a robot alone in the
+  arena would need, if it did not have to turn);
+- ``mean_speed``: the mean commanded linear speed (after clipping to the action box) over every
+  step a robot was in the episode, m/s;
+- ``min_separation_m``: the smallest surface gap (centre distance minus two robot radii,
+  clipped at 0 = touching) between any two robots still in the arena, over all episodes;
+  ``mean_min_separation_m`` averages each episode's minimum;
+- ``per_robot``: the three rates per robot index; ``per_episode``: each episode's reset seed,
+  length, outcomes and minimum separation; ``wall_s``: the evaluation's wall time.
+
+A checkpoint brings its own settings: the camera and reward (its goal radius decides success)
+come from the config saved in it, and the policy's ``learn_std`` / ``init_log_std`` from its
+PPO section, so a policy runs with the camera it was trained with. ``--scenario`` defaults to
+the scenario it was trained on; ``--jitter`` (envsim's evaluation noise, +-0.3 m and +-0.2 rad)
+is on by default for ``square`` and ``circle`` whatever the training used. Episode ``i`` is
+seeded from ``(--seed, i)``, so a baseline or a deterministic policy scores the same whatever
+``--envs`` is.
+
+Examples::
+
+    python -m learner.evaluate --policy runs/exp1/checkpoints/latest.pt --episodes 100
+    python -m learner.evaluate --policy runs/exp1 --scenario circle --n-robots 8 --envs 4
+    python -m learner.evaluate --policy orca --scenario square --json orca.json
+    python -m learner.evaluate --policy straight --no-jitter --episodes 5 --plot-dir plots/
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import envsim
+from actors import PolicyNet
+from envsim import constants as EC
+from learner import checkpoint as ckpt
+from learner import config as C
+from learner.baselines import CONTROLLERS
+
+BUILTIN_SCENARIOS = ("square", "circle", "random")
+CONTRACT_KEYS = ("episodes", "success_rate", "collision_rate", "timeout_rate", "extra_time_s",
+                 "mean_speed")
+SUCCESS, COLLISION, TIMEOUT = 0, 1, 2
+OUTCOMES = ("success", "collision", "timeout")
+GIF_MAX_FRAMES = 120
+
+
+class EvaluationError(ValueError):
+    """An evaluation option is invalid; the message names the value and what is allowed."""
+
+
+# --------------------------------------------------------------------------- policies
+
+
+@dataclass
+class Policy:
+    """What acts: a baseline controller class, or a network with the settings it needs."""
+
+    name: str
+    controller: Callable[[], Any] | None = None  # builds one controller per env
+    net: PolicyNet | None = None
+    train_config: C.TrainConfig | None = None
+    update: int | None = None
+
+
+def load_policy(path: str | Path) -> Policy:
+    """A ``PolicyNet`` and its saved config from a checkpoint file (``latest.pt``,
+    ``ckpt_*.pt``) or from a run directory (its newest good checkpoint).
+
+    The learner's checkpoint holds ``learner.net`` (the state dict) and ``config_toml`` (the
+    resolved training config); the net is rebuilt with that config's camera and
+    ``ppo.learn_std`` / ``ppo.init_log_std``. Raises ``CheckpointError`` naming the file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        d = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+        state, path, _ = ckpt.load_latest(d)
+    else:
+        state = ckpt.load_checkpoint(path)
+    cfg = _config_from_text(state["config_toml"], str(path))
+    net_state = state["learner"].get("net") if isinstance(state["learner"], dict) else None
+    if not isinstance(net_state, dict):
+        raise ckpt.CheckpointError(f"checkpoint {str(path)!r} has no learner.net state dict")
+    camera = _env_config(cfg, max_steps=1).camera
+    net = PolicyNet(camera.spec, learn_std=cfg.ppo.learn_std, init_log_std=cfg.ppo.init_log_std)
+    try:
+        net.load_state_dict(net_state, strict=True)
+    except RuntimeError as e:
+        raise ckpt.CheckpointError(
+            f"checkpoint {str(path)!r}: the weights do not fit a PolicyNet for its saved camera "
+            f"{camera.width}x{camera.height}x{camera.history}: {str(e).splitlines()[0]}") from None
+    net.eval()
+    return Policy(str(path), net=net, train_config=cfg, update=int(state["update"]))
+
+
+def _config_from_text(text: str, source: str) -> C.TrainConfig:
+    """The TrainConfig of a checkpoint's ``config_toml`` (through ``config.load``, which reads
+    a file, so the saved config is checked exactly as ``--resume`` checks it)."""
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "config.toml"
+        p.write_text(text)
+        try:
+            return C.load(p)
+        except C.ConfigError as e:
+            raise ckpt.CheckpointError(
+                f"checkpoint {source!r}: its saved config is invalid: "
+                f"{str(e).replace(str(p), 'config_toml')}") from None
+
+
+def _env_config(cfg: C.TrainConfig | None, max_steps: int,
+                base: envsim.EnvConfig | None = None) -> envsim.EnvConfig:
+    """The evaluation env: a checkpoint's camera and reward (or ``base``), per-agent endings."""
+    if cfg is not None:
+        try:
+            base = envsim.EnvConfig(camera=envsim.CameraConfig(**cfg.env.camera),
+                                    reward=envsim.RewardConfig(**cfg.env.reward))
+        except (TypeError, ValueError) as e:
+            raise ckpt.CheckpointError(f"saved env.camera / env.reward rejected: {e}") from None
+    base = base or envsim.EnvConfig()
+    return envsim.EnvConfig(camera=base.camera, reward=base.reward, max_steps=max_steps,
+                            dt_s=base.dt_s, substeps=base.substeps, collision_ends="agent")
+
+
+def resolve_policy(policy: Any) -> Policy:
+    """``"straight"`` / ``"orca"``, a checkpoint path or run directory, a ``PolicyNet``, a
+    controller object (``reset(env)``, ``act(env)``) or a :class:`Policy`."""
+    if isinstance(policy, Policy):
+        return policy
+    if isinstance(policy, PolicyNet):
+        return Policy("PolicyNet", net=policy)
+    if hasattr(policy, "act") and hasattr(policy, "reset"):
+        return Policy(getattr(policy, "name", type(policy).__name__), controller=lambda: policy)
+    if isinstance(policy, str | Path):
+        if str(policy) in CONTROLLERS:
+            return Policy(str(policy), controller=CONTROLLERS[str(policy)])
+        if Path(policy).exists():
+            return load_policy(policy)
+    raise EvaluationError(
+        f"--policy {str(policy)!r} is neither a baseline ({' | '.join(CONTROLLERS)}) nor an "
+        "existing checkpoint file (e.g. runs/<run>/checkpoints/latest.pt) or run directory")
+
+
+# --------------------------------------------------------------------------- scenarios
+
+
+def resolve_scenario(scenario: Any, n_robots: int | None = None, jitter: bool | None = None,
+                     base_kwargs: dict[str, Any] | None = None) -> envsim.ScenarioSpec:
+    """A built-in name (jitter on by default for square and circle), a TOML path or a spec.
+
+    ``base_kwargs`` are the generator options a checkpoint was trained with; ``n_robots`` and
+    ``jitter`` override them.
+    """
+    if isinstance(scenario, envsim.ScenarioSpec):
+        if n_robots is not None or jitter is not None:
+            raise EvaluationError("--n-robots / --jitter need a built-in scenario name, not a "
+                                  "ready ScenarioSpec")
+        return scenario
+    name = str(scenario)
+    if name in BUILTIN_SCENARIOS:
+        kwargs = dict(base_kwargs or {})
+        if n_robots is not None:
+            if name == "square":
+                raise EvaluationError(f"--n-robots {n_robots} does not apply to 'square' (always "
+                                      "4 robots); allowed with: circle | random")
+            kwargs["n_robots"] = n_robots
+        if name in ("square", "circle"):
+            kwargs["jitter"] = True if jitter is None else bool(jitter)
+        elif jitter is not None:
+            raise EvaluationError("--jitter / --no-jitter do not apply to 'random' (a fresh "
+                                  "layout every episode); allowed with: square | circle")
+        return envsim.build_scenario(name, **kwargs)
+    if n_robots is not None or jitter is not None:
+        raise EvaluationError(f"--n-robots / --jitter do not apply to the TOML scene {name!r}: "
+                              "the file sets its robots and [noise]")
+    if not Path(name).is_file():
+        raise EvaluationError(f"--scenario {name!r} is neither a built-in scenario "
+                              f"({' | '.join(BUILTIN_SCENARIOS)}) nor an existing TOML file")
+    return envsim.build_scenario(name)
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+class _Episode:
+    """The books of one episode in one env: outcomes, arrival steps, speeds, gaps, paths."""
+
+    def __init__(self, index: int, env: envsim.SwarmEnv, trace: bool, gif: bool):
+        n = env.n_agents
+        self.index, self.dt = index, env.dt
+        pose = env.poses()
+        self.starts, self.goals = pose[:, :2].copy(), env.goals.copy()
+        self.outcome = np.full(n, -1, dtype=np.int64)
+        self.end_step = np.zeros(n, dtype=np.int64)
+        self.speed_sum = np.zeros(n)
+        self.active_steps = np.zeros(n, dtype=np.int64)
+        self.min_gap = _min_gap(self.starts)
+        self.path: list[np.ndarray] | None = [self.starts.copy()] if trace else None
+        self.frames: list[tuple[np.ndarray, np.ndarray, int]] | None = [] if gif else None
+        self.stride = 2  # GIF frame every `stride` steps; doubles when the frame cap is hit
+
+    def observe(self, env: envsim.SwarmEnv, out: envsim.StepOut, actions: np.ndarray) -> None:
+        a = out.active
+        lin = np.clip(np.nan_to_num(actions[:, 0]), EC.LINEAR_VEL_MIN, EC.LINEAR_VEL_MAX)
+        self.speed_sum[a] += lin[a]
+        self.active_steps += a
+        for code, mask in ((SUCCESS, out.reached_goal), (COLLISION, out.collided),
+                           (TIMEOUT, out.truncated)):
+            self.outcome[mask & (self.outcome < 0)] = code
+        self.end_step[out.terminated | out.truncated] = env.step_count
+        pose = env.poses()[:, :2]  # robots that just left still hold their final pose
+        self.min_gap = min(self.min_gap, _min_gap(pose[a]))
+        if self.path is not None:
+            self.path.append(np.where(a[:, None], pose, np.nan))
+        if self.frames is not None and env.step_count % self.stride == 0:
+            self.frames.append((env.render()[::2, ::2].copy(), out.obs.depth_mm[0, -1].copy(),
+                                env.step_count))
+            if len(self.frames) >= GIF_MAX_FRAMES:
+                self.frames, self.stride = self.frames[1::2], self.stride * 2
+
+
+def _min_gap(xy: np.ndarray) -> float:
+    """Smallest surface gap between any two robots (inf for fewer than two), clipped at 0."""
+    if len(xy) < 2:
+        return float("inf")
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    d = d[np.triu_indices(len(xy), 1)]
+    return max(float(d.min()) - 2.0 * EC.ROBOT_RADIUS_M, 0.0)
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The reset seed of episode ``index``: the same episode whichever env runs it."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+# --------------------------------------------------------------------------- evaluate
+
+
+def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
+             n_robots: int | None = None, jitter: bool | None = None, max_steps: int = 1000,
+             seed: int = 0, deterministic: bool = True, envs: int = 1,
+             env_config: envsim.EnvConfig | None = None, plot_dir: str | Path | None = None,
+             plot_episodes: int = 4, gif_episodes: int = 1,
+             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``policy`` on ``scenario`` and return the report dict.
+
+    Args:
+        policy: see :func:`resolve_policy` (a checkpoint brings its camera, reward and policy
+            settings; for a bare ``PolicyNet`` or a controller they come from ``env_config``).
+        scenario: see :func:`resolve_scenario`; None = the checkpoint's training scenario, or
+            ``square`` for anything else.
+        episodes: how many episodes (each counts every robot once).
+        n_robots, jitter: scenario generator options (circle/random, square/circle).
+        max_steps: truncation; a robot still driving then times out.
+        seed: seeds the episodes (episode ``i`` from ``(seed, i)``) and the action noise.
+        deterministic: the learned policy acts with its means (else it samples).
+        envs: envs stepped in lockstep; the learned policy runs one forward pass over every
+            live robot of all of them.
+        plot_dir: write ``trajectories.png`` (the first ``plot_episodes`` episodes) and
+            ``episode_NNN.gif`` (the first ``gif_episodes``: top view beside robot_0's newest
+            depth frame) there.
+        progress: called as ``progress(done, episodes)`` after each episode.
+    """
+    t0 = time.perf_counter()
+    for flag, v, lo in (("--episodes", episodes, 1), ("--envs", envs, 1),
+                        ("--max-steps", max_steps, 1)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+            raise EvaluationError(f"{flag} {v!r} is invalid; allowed: an integer >= {lo}")
+    if max_steps > 1_000_000:
+        raise EvaluationError(f"--max-steps {max_steps} is invalid; allowed: 1..1000000")
+    pol = resolve_policy(policy)
+    tc = pol.train_config
+    if scenario is None:
+        scenario = tc.env.scenario if tc is not None else "square"
+        base_kwargs = dict(tc.env.scenario_kwargs) if tc is not None else None
+    else:
+        base_kwargs = None
+    spec = resolve_scenario(scenario, n_robots, jitter, base_kwargs)
+    cfg = _env_config(tc, int(max_steps), env_config)
+    envs = min(int(envs), int(episodes))
+    pool = [envsim.SwarmEnv(spec, cfg, seed=seed + k) for k in range(envs)]
+    try:
+        if pol.net is not None:
+            _check_net(pol.net, pool[0].depth_spec)
+        records = _run(pol, pool, int(episodes), seed, deterministic, plot_episodes if plot_dir
+                       else 0, gif_episodes if plot_dir else 0, progress)
+        report = _report(pol, spec, cfg, records, seed, deterministic, envs,
+                         time.perf_counter() - t0)
+        if plot_dir is not None:
+            report["plots"] = _plots(Path(plot_dir), records, spec, cfg)
+    finally:
+        for env in pool:
+            env.close()
+    report["wall_s"] = time.perf_counter() - t0
+    return report
+
+
+def _check_net(net: PolicyNet, ds: Any) -> None:
+    want = (ds.history, ds.height, ds.width)
+    got = (net.history, net.height, net.width)
+    if got != want or abs(net.max_range_m - ds.max_range_m) > 1e-9:
+        raise EvaluationError(
+            f"the policy expects depth {got} up to {net.max_range_m} m but the env's camera gives "
+            f"{want} up to {ds.max_range_m} m; pass the training camera in env_config")
+
+
+def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
+         trace_n: int, gif_n: int, progress: Callable | None) -> list[_Episode]:
+    """Step every env in lockstep, starting the next episode in an env whose one ended."""
+    ctls = [pol.controller() for _ in pool] if pol.controller is not None else None
+    gen = torch.Generator().manual_seed(seed)
+    running: list[_Episode | None] = [None] * len(pool)
+    obs: list[Any] = [None] * len(pool)
+    done: list[_Episode] = []
+    started = 0
+
+    def start(k: int) -> None:
+        nonlocal started
+        if started >= episodes:
+            running[k] = None
+            return
+        env = pool[k]
+        obs[k] = env.reset(seed=episode_seed(seed, started))
+        if ctls is not None:
+            ctls[k].reset(env)
+        running[k] = _Episode(started, env, started < trace_n, started < gif_n)
+        started += 1
+
+    for k in range(len(pool)):
+        start(k)
+    while any(r is not None for r in running):
+        live = [k for k, r in enumerate(running) if r is not None]
+        if ctls is not None:
+            acts = {k: np.asarray(ctls[k].act(pool[k]), dtype=np.float32) for k in live}
+        else:
+            acts = _act_batched(pol.net, [pool[k] for k in live], [obs[k] for k in live],
+                                deterministic, gen)
+            acts = dict(zip(live, acts, strict=True))
+        for k in live:
+            env, rec = pool[k], running[k]
+            out = env.step(acts[k])
+            obs[k] = out.obs
+            rec.observe(env, out, acts[k])
+            if env.done:
+                done.append(rec)
+                if progress is not None:
+                    progress(len(done), episodes)
+                start(k)
+    return sorted(done, key=lambda r: r.index)
+
+
+def _act_batched(net: PolicyNet, envs: list, obs: list, deterministic: bool,
+                 gen: torch.Generator) -> list[np.ndarray]:
+    """One forward pass over the alive robots of all envs; zero actions for the others."""
+    alive = [e.alive for e in envs]
+    depth = np.concatenate([o.depth_mm[a] for o, a in zip(obs, alive, strict=True)])
+    vel = np.concatenate([o.velocity[a] for o, a in zip(obs, alive, strict=True)])
+    goal = np.concatenate([o.goal[a] for o, a in zip(obs, alive, strict=True)])
+    action, _, _ = net.act(envsim.depth_mm_to_m(depth), vel, goal,
+                           deterministic=deterministic, generator=gen)
+    action = action.numpy()
+    out, i = [], 0
+    for e, a in zip(envs, alive, strict=True):
+        acts = np.zeros((e.n_agents, 2), dtype=np.float32)
+        acts[a] = action[i:i + int(a.sum())]
+        i += int(a.sum())
+        out.append(acts)
+    return out
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _mean(x: Any) -> float | None:
+    x = np.asarray(x, dtype=np.float64)
+    return float(x.mean()) if x.size else None
+
+
+def _report(pol: Policy, spec: envsim.ScenarioSpec, cfg: envsim.EnvConfig,
+            recs: list[_Episode], seed: int, deterministic: bool, envs: int,
+            wall_s: float) -> dict[str, Any]:
+    outcome = np.stack([r.outcome for r in recs])  # (episodes, n)
+    if (outcome < 0).any():  # every robot leaves an episode exactly once
+        raise RuntimeError("internal error: a robot-episode ended without an outcome")
+    end_s = np.stack([r.end_step for r in recs]) * cfg.dt_s
+    straight_s = np.stack([np.hypot(*(r.goals - r.starts).T) for r in recs]) / EC.LINEAR_VEL_MAX
+    ok = outcome == SUCCESS
+    steps = sum(int(r.active_steps.sum()) for r in recs)
+    gaps = [r.min_gap for r in recs if np.isfinite(r.min_gap)]
+    rates = {f"{o}_rate": float((outcome == c).mean()) for c, o in enumerate(OUTCOMES)}
+    per_robot = [{"robot": i, "episodes": len(recs),
+                  **{f"{o}_rate": float((outcome[:, i] == c).mean())
+                     for c, o in enumerate(OUTCOMES)}}
+                 for i in range(outcome.shape[1])]
+    return {
+        "policy": pol.name,
+        "policy_kind": "controller" if pol.controller is not None else "network",
+        "checkpoint_update": pol.update,
+        "scenario": spec.name,
+        "n_robots": int(outcome.shape[1]),
+        "noise": asdict(spec.noise),
+        "episodes": len(recs),
+        "robot_episodes": int(outcome.size),
+        **rates,
+        "counts": {o: int((outcome == c).sum()) for c, o in enumerate(OUTCOMES)},
+        "all_success_rate": float(ok.all(axis=1).mean()),
+        "extra_time_s": _mean((end_s - straight_s)[ok]),
+        "arrival_time_s": _mean(end_s[ok]),
+        "mean_speed": sum(float(r.speed_sum.sum()) for r in recs) / steps if steps else 0.0,
+        "min_separation_m": min(gaps) if gaps else None,
+        "mean_min_separation_m": _mean(gaps),
+        "per_robot": per_robot,
+        "per_episode": [{"episode": r.index, "seed": episode_seed(seed, r.index),
+                         "steps": int(r.end_step.max()),
+                         "outcomes": [OUTCOMES[int(c)] for c in r.outcome],
+                         "min_separation_m": r.min_gap if np.isfinite(r.min_gap) else None}
+                        for r in recs],
+        "agent_steps": steps,
+        "agent_steps_per_s": steps / wall_s if wall_s > 0 else 0.0,
+        "settings": {"seed": seed, "max_steps": cfg.max_steps, "deterministic": deterministic,
+                     "envs": envs, "collision_ends": cfg.collision_ends, "dt_s": cfg.dt_s},
+        "env": {"camera": asdict(cfg.camera), "reward": asdict(cfg.reward)},
+    }
+
+
+def print_report(r: dict[str, Any], console: Any = None) -> None:
+    """The report as two rich tables (totals, per robot)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+
+    def f(v: Any, spec: str = ".3f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    noise = "jittered" if any(r["noise"].values()) else "no noise"
+    t = Table(title=f"{r['policy']} on {r['scenario']} ({r['n_robots']} robots, {noise})")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for label, v in (
+        ("episodes", str(r["episodes"])), ("robot-episodes", str(r["robot_episodes"])),
+        ("success rate", f(r["success_rate"])), ("collision rate", f(r["collision_rate"])),
+        ("timeout rate", f(r["timeout_rate"])),
+        ("all robots reached (episodes)", f(r["all_success_rate"])),
+        ("extra time over straight line (s)", f(r["extra_time_s"], ".2f")),
+        ("mean speed (m/s)", f(r["mean_speed"])),
+        ("min separation (m)", f(r["min_separation_m"])),
+        ("mean per-episode min separation (m)", f(r["mean_min_separation_m"])),
+        ("agent-steps", str(r["agent_steps"])), ("wall time (s)", f(r["wall_s"], ".1f")),
+    ):
+        t.add_row(label, v)
+    console.print(t)
+    p = Table(title="per robot")
+    for c in ("robot", "success", "collision", "timeout"):
+        p.add_column(c, justify="right")
+    for row in r["per_robot"]:
+        p.add_row(str(row["robot"]), f(row["success_rate"]), f(row["collision_rate"]),
+                  f(row["timeout_rate"]))
+    console.print(p)
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def _plots(out: Path, recs: list[_Episode], spec: envsim.ScenarioSpec,
+           cfg: envsim.EnvConfig) -> list[str]:
+    """``trajectories.png`` and one GIF per recorded episode; returns the paths written."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    traced = [r for r in recs if r.path is not None]
+    if traced:
+        fig = Figure(figsize=(max(4.4, 3.2 * len(traced)), 3.5))
+        half = spec.arena_side_m / 2
+        colors = {SUCCESS: "tab:green", COLLISION: "tab:red", TIMEOUT: "tab:gray"}
+        for j, rec in enumerate(traced):
+            ax = fig.add_subplot(1, len(traced), j + 1)
+            ax.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-")
+            for ob in spec.obstacles:
+                ax.add_patch(_obstacle_patch(ob, Circle, Polygon))
+            path = np.stack(rec.path)  # (T, n, 2)
+            for i in range(path.shape[1]):
+                line, = ax.plot(path[:, i, 0], path[:, i, 1], lw=1)
+                c = line.get_color()
+                ax.plot(*rec.starts[i], "o", color=c, ms=4)
+                ax.plot(*rec.goals[i], "*", color=c, ms=8)
+                last = path[~np.isnan(path[:, i, 0]), i][-1]
+                ax.add_patch(Circle(last, EC.ROBOT_RADIUS_M, fill=False,
+                                    color=colors[int(rec.outcome[i])]))
+            ax.set_aspect("equal")
+            ax.set_xlim(-half, half)
+            ax.set_ylim(-half, half)
+            ax.set_title(f"episode {rec.index}", fontsize=9)
+            ax.tick_params(labelsize=7)
+        fig.suptitle("o start, * goal; end: green reached, red collided, gray timeout",
+                     fontsize=7)
+        fig.tight_layout()
+        p = out / "trajectories.png"
+        fig.savefig(p, dpi=90)
+        written.append(str(p))
+    for rec in recs:
+        if rec.frames:
+            p = out / f"episode_{rec.index:03d}.gif"
+            _gif(p, rec, cfg)
+            written.append(str(p))
+    return written
+
+
+def _obstacle_patch(ob: Any, Circle: Any, Polygon: Any) -> Any:
+    if isinstance(ob, envsim.CylinderObstacle):
+        return Circle(ob.center, ob.radius_m, color="0.6")
+    c, s = np.cos(ob.yaw_rad), np.sin(ob.yaw_rad)
+    hx, hy = ob.half_size
+    corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]) @ np.array([[c, s], [-s, c]])
+    return Polygon(corners + np.asarray(ob.center), color="0.6")
+
+
+def _gif(path: Path, rec: _Episode, cfg: envsim.EnvConfig) -> None:
+    """Top view beside robot_0's newest depth frame, at real time, with PillowWriter."""
+    from matplotlib.animation import PillowWriter
+    from matplotlib.figure import Figure
+
+    cam = cfg.camera
+    fig = Figure(figsize=(6.4, 3.2))
+    ax_top, ax_depth = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    top, depth_mm, _ = rec.frames[0]
+    im_top = ax_top.imshow(top)
+    im_depth = ax_depth.imshow(envsim.depth_mm_to_m(depth_mm), cmap="viridis",
+                               vmin=cam.min_range_m, vmax=cam.max_range_m)
+    fig.colorbar(im_depth, ax=ax_depth, fraction=0.04, label="m")
+    for ax in (ax_top, ax_depth):
+        ax.set_xticks([])
+        ax.set_yticks([])
+    ax_depth.set_title("robot_0 depth", fontsize=8)
+    title = ax_top.set_title("", fontsize=8)
+    fig.tight_layout()
+    writer = PillowWriter(fps=1.0 / (rec.stride * rec.dt))
+    with writer.saving(fig, str(path), dpi=60):
+        for top, depth_mm, step in rec.frames:
+            im_top.set_data(top)
+            im_depth.set_data(envsim.depth_mm_to_m(depth_mm))
+            title.set_text(f"episode {rec.index}  t = {step * rec.dt:.1f} s")
+            writer.grab_frame()
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m learner.evaluate",
+        description="Score a checkpoint or a baseline controller on a scenario: success, "
+                    "collision and timeout rates per robot-episode (collision_ends='agent'), "
+                    "extra time over the straight line, mean speed, robot separation.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:" + __doc__.split("Examples::", 1)[1])
+    p.add_argument("--policy", required=True,
+                   help=f"a checkpoint file, a run directory, or a baseline: "
+                        f"{' | '.join(CONTROLLERS)}")
+    p.add_argument("--scenario", default=None,
+                   help="square | circle | random or a TOML scene (default: the checkpoint's "
+                        "training scenario, square for baselines)")
+    p.add_argument("--episodes", type=int, default=100, help="episodes to run (default 100)")
+    p.add_argument("--jitter", action=argparse.BooleanOptionalAction, default=None,
+                   help="start/goal noise for square and circle (default on: +-0.3 m, +-0.2 rad)")
+    p.add_argument("--n-robots", type=int, default=None, help="robots for circle and random")
+    p.add_argument("--max-steps", type=int, default=1000,
+                   help="steps before a robot times out (default 1000, the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the episodes and action noise")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
+                   help="learned policy: act with the Gaussian's means (default)")
+    g.add_argument("--stochastic", dest="deterministic", action="store_false",
+                   help="learned policy: sample actions from its Gaussian")
+    p.add_argument("--envs", type=int, default=1,
+                   help="envs stepped together; one batched forward pass over all their robots")
+    p.add_argument("--json", metavar="FILE", default=None, help="write the report as JSON")
+    p.add_argument("--plot-dir", metavar="DIR", default=None,
+                   help="write trajectories.png (4 episodes) and episode_000.gif there")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; 0 on success, 2 on an invalid option (with the reason on stderr)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    err = Console(stderr=True)
+    bar = None
+    if not args.quiet and err.is_terminal:
+        bar = Progress("[bold]evaluate[/]", BarColumn(), MofNCompleteColumn(),
+                       TimeElapsedColumn(), console=err)
+    task = bar.add_task("episodes", total=args.episodes) if bar is not None else None
+    try:
+        if bar is not None:
+            bar.start()
+        report = evaluate(
+            args.policy, args.scenario, args.episodes, n_robots=args.n_robots,
+            jitter=args.jitter, max_steps=args.max_steps, seed=args.seed,
+            deterministic=args.deterministic, envs=args.envs, plot_dir=args.plot_dir,
+            progress=(lambda d, _n: bar.update(task, completed=d)) if bar is not None else None)
+    except (EvaluationError, envsim.ScenarioError, ckpt.CheckpointError, C.ConfigError) as e:
+        print(f"{parser.prog}: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if bar is not None:
+            bar.stop()
+    if not args.quiet:
+        print_report(report)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        if not args.quiet:
+            print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
