@@ -234,5 +234,6 @@ def load_numpy_state_dict(module: nn.Module, d: Mapping[str, np.ndarray]) -> Non
         arr = np.asarray(d[k])
         if tuple(arr.shape) != tuple(ref.shape):
             raise ValueError(f"state dict {k!r} has shape {arr.shape}, expected {tuple(ref.shape)}")
-        tensors[k] = torch.as_tensor(arr, dtype=ref.dtype)
+        # Arrays from Ray's object store are read-only; torch wants memory it may write.
+        tensors[k] = torch.from_numpy(np.array(arr, copy=True)).to(ref.dtype)
     module.load_state_dict(tensors, strict=True)
