@@ -67,11 +67,14 @@ class OrcaController:
 
     name = "orca"
 
-    def __init__(self, time_horizon_s: float = 3.0, wall_horizon_s: float = 1.0,
-                 radius_margin_m: float = 0.08):
+    def __init__(self, time_horizon_s: float = 1.5, wall_horizon_s: float = 1.0,
+                 radius_margin_m: float = 0.08, right_hand_rad: float = 0.35,
+                 seed: int = 0):
         self.tau = time_horizon_s
         self.tau_wall = wall_horizon_s
         self.r = C.ROBOT_RADIUS_M + radius_margin_m
+        self.right_hand = right_hand_rad
+        self._rng = np.random.default_rng(seed)
 
     def reset(self, env: SwarmEnv) -> None:
         pass
@@ -83,6 +86,18 @@ class OrcaController:
         v = np.stack([vel_cmd[:, 0] * np.cos(pose[:, 2]), vel_cmd[:, 0] * np.sin(pose[:, 2])], 1)
         pref = _preferred(env)
         alive = env.alive
+        # Symmetric crossings deadlock pure ORCA (everyone slows to zero at the centre). Two
+        # conventions break the symmetry: keep right (rotate the preferred velocity clockwise
+        # while a neighbour is near and ahead) and RVO2's tiny random perturbation.
+        for i in np.flatnonzero(alive):
+            rel = p[alive] - p[i]
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            ahead = rel @ (pref[i] / max(np.linalg.norm(pref[i]), 1e-9))
+            if np.any((dist > 1e-9) & (dist < 2.5) & (ahead > 0.3 * dist)):
+                c, sn = math.cos(-self.right_hand), math.sin(-self.right_hand)
+                pref[i] = [c * pref[i, 0] - sn * pref[i, 1], sn * pref[i, 0] + c * pref[i, 1]]
+            ang = self._rng.uniform(0, 2 * np.pi)
+            pref[i] += 1e-3 * np.array([math.cos(ang), math.sin(ang)])
         half = env.spec.arena_side_m / 2.0
         out = np.zeros_like(pref)
         for i in np.flatnonzero(alive):
