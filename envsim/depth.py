@@ -12,7 +12,7 @@ single ``mjr_readPixels``: one scene update, one read, ``n`` draws.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import mujoco
 import numpy as np
@@ -34,20 +34,14 @@ class DepthSpec:
 
 
 @dataclass(frozen=True)
-class CameraConfig:
-    """Depth camera settings.
+class CameraConfig(DepthSpec):
+    """Depth camera settings: the :class:`DepthSpec` fields plus how to render them.
 
     ``render_scale`` renders at ``scale`` times the output size and block-averages down
     (``render_scale=10`` is the paper's 800x640 render downsampled to 80x64); 1 renders the
     output size directly (the default and the fast path).
     """
 
-    width: int = C.DEPTH_WIDTH
-    height: int = C.DEPTH_HEIGHT
-    hfov_deg: float = C.DEPTH_HFOV_DEG
-    min_range_m: float = C.DEPTH_MIN_RANGE_M
-    max_range_m: float = C.DEPTH_MAX_RANGE_M
-    history: int = C.DEPTH_HISTORY
     render_scale: int = 1
 
     def __post_init__(self) -> None:
@@ -72,8 +66,8 @@ class CameraConfig:
 
     @property
     def spec(self) -> DepthSpec:
-        return DepthSpec(self.width, self.height, self.hfov_deg, self.min_range_m,
-                         self.max_range_m, self.history)
+        """The observation contract (``env.depth_spec``), without rendering details."""
+        return DepthSpec(**{f.name: getattr(self, f.name) for f in fields(DepthSpec)})
 
     @property
     def render_width(self) -> int:
