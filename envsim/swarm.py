@@ -13,6 +13,7 @@ touches nothing.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -173,6 +174,7 @@ class SwarmEnv:
         self.alive = np.zeros(n, dtype=bool)
         self.step_count = 0
         self._needs_reset = True
+        self.render_s = 0.0  # wall seconds spent rendering depth, for profiles and benchmarks
 
     @classmethod
     def from_overrides(cls, scenario: str | ScenarioSpec = "square", seed: int | None = None,
@@ -323,10 +325,12 @@ class SwarmEnv:
         return np.hypot(*(self.goals - self._pose[:, :2]).T)
 
     def _render(self, which: np.ndarray) -> None:
+        t0 = time.perf_counter()
         mujoco.mj_camlight(self.model, self.data)  # camera poses; mj_kinematics skips them
         if self._cameras is None:
             self._cameras = DepthCameras(self.model, self._cam_ids, self.config.camera)
         self._cameras.render_mm(self.data, out=self._frame, which=which)
+        self.render_s += time.perf_counter() - t0
 
     def _obs(self) -> BatchObs:
         d = self.goals - self._pose[:, :2]
