@@ -105,6 +105,9 @@ class PPOConfig:
     adam_eps: float = _f(1e-5, "Adam epsilon (CleanRL/37 details: 1e-5; PyTorch default 1e-8)",
                          "float", lo=0.0, hi=1.0, lo_open=True)
     gamma: float = _f(0.99, "reward discount", "float", lo=0.0, hi=1.0)
+    reward_scale: float = _f(1.0, "rewards are multiplied by this before returns are computed "
+                             "(the value head learns scaled returns)", "float",
+                             lo=0.0, hi=1e3, lo_open=True)
     gae_lambda: float | None = _f(0.95, "GAE lambda; 'none' = Monte-Carlo returns (the paper)",
                                   "float", lo=0.0, hi=1.0, optional=True)
     clip: float = _f(0.2, "PPO clip epsilon of the probability ratio", "float",
@@ -270,11 +273,16 @@ def paper() -> TrainConfig:
 def default() -> TrainConfig:
     """The settings we expect to learn best.
 
-    - GAE with lambda 0.95, advantage normalisation per minibatch, 4 epochs x 8 minibatches,
+    - GAE with lambda 0.95, advantage normalisation per minibatch, 3 epochs x 4 minibatches,
       global gradient clip 0.5, Adam epsilon 1e-5, value coefficient 0.5, no entropy bonus:
       CleanRL's ``ppo_continuous_action.py`` and "The 37 implementation details of PPO"
       (Huang et al. 2022), with fewer epochs because a depth sample costs much more than a
-      MuJoCo-state sample and 4096-sample batches already hold 32 fragments.
+      MuJoCo-state sample (on 2 cores the update is ~80 % of the compute).
+    - rewards scaled by 0.1 for the returns (CleanRL normalises rewards for the same reason):
+      with the raw +-15 terminals the value loss made the global gradient norm ~200, so the
+      0.5 clip shrank the policy gradient ~400x and the robots learned to circle.
+    - episodes truncated at 400 steps (40 s, five times the straight-line time) while
+      training; evaluation uses 1000.
     - learned state-independent log-std starting at -1 (sigma 0.37, about a third of the
       linear range): enough exploration for a robot to discover the goal, and it can shrink.
     - progress weight 2.5, rotation penalty 0.1 |omega| only above 0.7 rad/s: Long et al. 2018
@@ -290,9 +298,9 @@ def default() -> TrainConfig:
     """
     return TrainConfig(
         preset="default",
-        ppo=PPOConfig(),
+        ppo=PPOConfig(reward_scale=0.1, epochs=3, minibatches=4),
         rollout=RolloutConfig(),
-        env=EnvSection(scenario="square", scenario_kwargs={"jitter": True}, max_steps=1000,
+        env=EnvSection(scenario="square", scenario_kwargs={"jitter": True}, max_steps=400,
                        collision_ends="agent",
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),

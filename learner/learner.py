@@ -71,7 +71,7 @@ class Learner:
         batches = [b for b in batches if b.n_rows > 0]
         if not batches:
             raise ValueError("train() needs at least one batch with rows")
-        s = flatten(batches, cfg.gamma, cfg.gae_lambda)
+        s = flatten(batches, cfg.gamma, cfg.gae_lambda, cfg.reward_scale)
         lag = self.version - s.policy_version
         t_prep = time.perf_counter() - t0
 

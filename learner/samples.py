@@ -47,21 +47,24 @@ class Samples:
         return self.frames_mm[idx]
 
 
-def advantages_and_returns(batch, gamma: float, lam: float | None) -> tuple[np.ndarray,
-                                                                           np.ndarray]:
+def advantages_and_returns(batch, gamma: float, lam: float | None,
+                           reward_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """``(advantages, returns)`` of one batch: GAE(``lam``), or Monte-Carlo when ``lam`` is
     None. Truncated and fragment-final rows bootstrap with the acting policy's ``boot_value``;
-    terminal rows with 0."""
+    terminal rows with 0. Rewards are multiplied by ``reward_scale`` first: the paper's +-15
+    terminal rewards otherwise make the value loss dominate the clipped gradient norm."""
     cut = needs_bootstrap(batch.slot, batch.terminated, batch.truncated)
     boot = np.zeros(batch.n_rows, np.float32)
     boot[batch.boot_row.astype(np.int64)] = batch.boot_value
+    reward = batch.reward * np.float32(reward_scale)
     if lam is None:
-        returns = ppo.monte_carlo_returns(batch.reward, batch.terminated, cut, boot, gamma)
+        returns = ppo.monte_carlo_returns(reward, batch.terminated, cut, boot, gamma)
         return returns - batch.value, returns
-    return ppo.gae(batch.reward, batch.value, batch.terminated, cut, boot, gamma, lam)
+    return ppo.gae(reward, batch.value, batch.terminated, cut, boot, gamma, lam)
 
 
-def flatten(batches: list, gamma: float, lam: float | None) -> Samples:
+def flatten(batches: list, gamma: float, lam: float | None,
+            reward_scale: float = 1.0) -> Samples:
     """Concatenate ``batches`` (decoded, validated) into one :class:`Samples`."""
     if not batches:
         raise ValueError("flatten() needs at least one batch")
@@ -74,7 +77,7 @@ def flatten(batches: list, gamma: float, lam: float | None) -> Samples:
         index.append(offset + np.where(from_context, b.n_rows + src, src))
         frames.append(table)
         offset += len(table)
-        a, r = advantages_and_returns(b, gamma, lam)
+        a, r = advantages_and_returns(b, gamma, lam, reward_scale)
         adv.append(a)
         ret.append(r)
         version.append(np.full(b.n_rows, b.policy_version, np.int64))
