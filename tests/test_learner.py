@@ -83,6 +83,16 @@ def test_monte_carlo_targets_are_returns(batches):
     np.testing.assert_allclose(ret[t], b.reward[t])
 
 
+def test_reward_scale_scales_the_reward_part_of_the_targets(batches):
+    b = batches[0]
+    _, ret1 = advantages_and_returns(b, 0.9, None, reward_scale=1.0)
+    _, ret01 = advantages_and_returns(b, 0.9, None, reward_scale=0.1)
+    t = np.flatnonzero(b.terminated)
+    assert len(t)
+    np.testing.assert_allclose(ret01[t], 0.1 * b.reward[t], rtol=1e-6)
+    assert not np.allclose(ret01, ret1)
+
+
 def test_train_changes_weights_and_bumps_version(batches):
     spec = envsim.CameraConfig().spec
     learner = Learner(spec, small_ppo(), seed=0)
