@@ -18,6 +18,7 @@ Episode handling:
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -302,8 +303,10 @@ class RolloutWorker:
         return self.collect().to_bytes()
 
     def stats(self) -> dict[str, Any]:
-        """Counters since construction (agent_steps, episodes, env_errors, timings, ...)."""
-        return {"actor_id": self.actor_id, "policy_version": self.policy_version, **self._stats}
+        """Counters since construction (agent_steps, episodes, env_errors, timings, ...) and
+        the OS process id (a restarted Ray actor has a new one)."""
+        return {"actor_id": self.actor_id, "pid": os.getpid(),
+                "policy_version": self.policy_version, **self._stats}
 
     def close(self) -> None:
         """Close every env (frees GL resources)."""

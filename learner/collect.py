@@ -7,7 +7,8 @@ drives:
 - ``submit(i)``: queue one ``collect_bytes`` call on actor ``i`` (preceded by
   ``set_weights`` when that actor has not got the published version yet);
 - ``wait() -> Result``: the next finished call (bytes, or the error it ended with);
-- ``info()``: one dict per actor for ``actors.json``; ``shutdown()``.
+- ``info()``: one dict per actor for ``actors.json`` (id, node, restarts, and
+  ``max_inflight``: the most collect calls it had queued at once); ``shutdown()``.
 
 :class:`RayCollector` puts each version into the object store once (``ray.put``) and sends
 actors the reference; Ray resolves it in the actor's process, so weights cross the wire once
@@ -55,6 +56,7 @@ class SerialCollector:
         self.version = -1
         self.sent = -1
         self.pending: list[int] = []
+        self.max_inflight = 0
 
     def publish(self, weights: dict, version: int) -> None:
         self.weights, self.version = weights, version
@@ -64,6 +66,7 @@ class SerialCollector:
             self.worker.set_weights(self.weights, self.version)
             self.sent = self.version
         self.pending.append(i)
+        self.max_inflight = max(self.max_inflight, len(self.pending))
 
     def wait(self) -> Result:
         i = self.pending.pop(0)
@@ -75,7 +78,8 @@ class SerialCollector:
         return Result(i, OK, payload=payload, wait_s=time.perf_counter() - t0)
 
     def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
-        row: dict[str, Any] = {"actor_id": 0, "node_id": "in-process", "restarts": 0}
+        row: dict[str, Any] = {"actor_id": 0, "node_id": "in-process", "restarts": 0,
+                               "max_inflight": self.max_inflight}
         if with_stats:
             row["stats"] = self.worker.stats()
         return [row]
@@ -127,6 +131,9 @@ class RayCollector:
         self.weights_ref: Any = None
         self.version = -1
         self.pending: dict[Any, int] = {}  # collect call -> actor
+        # Backpressure check: collect calls in Ray per actor now, and the most there ever were.
+        self.inflight = [0] * n
+        self.max_inflight = [0] * n
         self.probes: dict[Any, int] = {}  # liveness probe of a recovering actor -> actor
         self.recovering: dict[int, float] = {}  # actor -> time it died
         self.deferred: dict[int, int] = {}  # actor -> collect calls held back while recovering
@@ -148,6 +155,8 @@ class RayCollector:
             self.actors[i].set_weights.remote(self.weights_ref, self.version)
             self.sent[i] = self.version
         self.pending[self.actors[i].collect_bytes.remote()] = i
+        self.inflight[i] += 1
+        self.max_inflight[i] = max(self.max_inflight[i], self.inflight[i])
 
     def _probe(self, i: int) -> None:
         self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i
@@ -192,6 +201,7 @@ class RayCollector:
                 self._on_probe(ref)
                 continue
             i = self.pending.pop(ref)
+            self.inflight[i] -= 1
             try:
                 payload = self.ray.get(ref)
             except self._errors as e:
@@ -220,8 +230,8 @@ class RayCollector:
 
     def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
         self._resolve_nodes(timeout_s=10.0 if with_stats else 0.0)
-        rows = [{"actor_id": i, "node_id": self.node_ids[i], "restarts": self.restarts[i]}
-                for i in range(self.n)]
+        rows = [{"actor_id": i, "node_id": self.node_ids[i], "restarts": self.restarts[i],
+                 "max_inflight": self.max_inflight[i]} for i in range(self.n)]
         if with_stats:
             refs = [a.stats.remote() for a in self.actors]
             for row, ref in zip(rows, refs, strict=True):
