@@ -119,16 +119,29 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def load_latest(ckpt_dir: str | Path) -> tuple[dict[str, Any], Path, list[str]]:
     """The newest good checkpoint: ``(state, path, skipped)``; ``skipped`` explains each
-    damaged file passed over. Raises :class:`CheckpointError` when none loads."""
+    damaged file passed over. Raises :class:`CheckpointError` when none loads.
+
+    ``latest.pt`` is tried first, but a numbered file with a higher update wins: a kill
+    between writing ``ckpt_N.pt`` and ``latest.pt`` must not lose update N."""
     ckpt_dir = Path(ckpt_dir)
-    candidates = [ckpt_dir / LATEST, *reversed(numbered(ckpt_dir))]
     skipped: list[str] = []
-    for p in candidates:
-        if not p.exists():
-            continue
+    best: tuple[dict[str, Any], Path] | None = None
+    latest = ckpt_dir / LATEST
+    if latest.exists():
         try:
-            return load_checkpoint(p), p, skipped
+            best = load_checkpoint(latest), latest
         except CheckpointError as e:
             skipped.append(str(e))
+    for p in reversed(numbered(ckpt_dir)):
+        m = _NUMBERED.match(p.name)
+        if best is not None and m and int(m.group(1)) <= int(best[0]["update"]):
+            break
+        try:
+            best = load_checkpoint(p), p
+            break
+        except CheckpointError as e:
+            skipped.append(str(e))
+    if best is not None:
+        return best[0], best[1], skipped
     detail = "; ".join(skipped) if skipped else "no checkpoint files"
     raise CheckpointError(f"no loadable checkpoint in {str(ckpt_dir)!r}: {detail}")

@@ -100,6 +100,17 @@ def test_corrupt_or_truncated_latest_falls_back(tmp_path):
         ckpt.load_latest(d)
 
 
+def test_a_newer_numbered_checkpoint_beats_a_stale_latest(tmp_path):
+    # A kill between writing ckpt_N.pt and latest.pt leaves latest at N-1.
+    d = tmp_path / "ckpt"
+    d.mkdir()
+    for u in (1, 2):
+        ckpt.save_checkpoint(d, _state(u))
+    ckpt.atomic_save(_state(3), d / ckpt.numbered_name(3))
+    state, path, skipped = ckpt.load_latest(d)
+    assert state["update"] == 3 and path.name == ckpt.numbered_name(3) and not skipped
+
+
 def test_load_names_the_file_and_rejects_foreign_content(tmp_path):
     p = tmp_path / "x.pt"
     torch.save({"format": "something else"}, p)
