@@ -122,7 +122,9 @@ class RayCollector:
         remote_cls = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(RolloutWorker)
         self.n = n
         self.actors = [
-            remote_cls.options(runtime_env={"env_vars": env_vars}).remote(**worker_kwargs(i))
+            # SPREAD: one renderer per core across the whole cluster, not packed on the head.
+            remote_cls.options(runtime_env={"env_vars": env_vars},
+                               scheduling_strategy="SPREAD").remote(**worker_kwargs(i))
             for i in range(n)
         ]
         self.recovery_timeout_s = recovery_timeout_s
