@@ -158,6 +158,26 @@ def test_untrained_checkpoint_evaluates_with_its_saved_camera(tmp_path):
     assert s1["mean_speed"] == s2["mean_speed"] != means["mean_speed"]
 
 
+def test_exported_policy_is_small_and_evaluates_the_same(tmp_path):
+    from learner.export import main as export_main
+
+    cfg = C.apply(C.default(), {"run": {"run_dir": str(tmp_path / "run")},
+                                "rollout": {"actors": 0}})
+    env_cfg, _ = C.build_env(cfg.env)
+    run = RunDir(tmp_path / "run")
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo, seed=0)
+    Trainer(cfg, run, learner, SerialCollector(lambda i: _NoWorker()), 10.0,
+            Display(1, enabled=False)).checkpoint()
+    out = tmp_path / "policy.pt"
+    assert export_main([str(run.path), str(out)]) == 0
+    assert out.stat().st_size < 5e6  # the shipped-policy budget (a trained run's is ~7 MB)
+    a = evaluate(load_policy(run.path), "square", 2, max_steps=15, seed=1)
+    b = evaluate(load_policy(out), "square", 2, max_steps=15, seed=1)
+    assert a["mean_speed"] == b["mean_speed"] and a["agent_steps"] == b["agent_steps"]
+    assert export_main([str(tmp_path / "missing"), str(out)]) == 2
+
+
 class _NoWorker:
     """The Trainer's checkpoint needs a collector, not its envs."""
 
