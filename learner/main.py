@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -219,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     done_steps = int(state["learner"]["agent_steps"]) if state is not None else 0
     display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
     trainer = Trainer(cfg, run, learner, collector, spec.arena_side_m, display)
+    # SIGTERM (a scheduler, `kill`) and Ctrl-C stop cleanly at the next update boundary.
+    signal.signal(signal.SIGTERM, trainer.request_stop)
+    signal.signal(signal.SIGINT, trainer.request_stop)
     if state is not None:
         trainer.load_state_dict(state)
         run.truncate_metrics(start_update)

@@ -66,6 +66,7 @@ class Trainer:
         self._t_last = self._t0
         self._times = dict.fromkeys(("wait_s", "decode_s", "update_s", "publish_s"), 0.0)
         self._last_ckpt = -1
+        self.stop_requested = False
 
     # ------------------------------------------------------------------ state
 
@@ -107,8 +108,15 @@ class Trainer:
         return {"update": self.counters["update"], "agent_steps": self.learner.agent_steps,
                 "wall_s": self._wall_now(), **{k: self.counters[k] for k in COUNTERS}}
 
+    def request_stop(self, signum: int | None = None, _frame: object = None) -> None:
+        """Stop after the update in progress (SIGTERM/SIGINT handler): checkpoint, plots, exit."""
+        if not self.stop_requested:
+            self.display.message(f"[stop] signal {signum}: finishing the current update, then "
+                                 "checkpointing; --resume continues from there")
+        self.stop_requested = True
+
     def _done(self) -> bool:
-        return self.learner.agent_steps >= self.cfg.run.total_steps
+        return self.stop_requested or self.learner.agent_steps >= self.cfg.run.total_steps
 
     def _loop_async(self) -> None:
         r = self.cfg.rollout
@@ -131,14 +139,16 @@ class Trainer:
         n = self.collector.n
         while not self._done():
             buffer: list[TrajectoryBatch] = []
-            while sum(b.n_rows for b in buffer) < self.cfg.ppo.update_agent_steps:
+            while (sum(b.n_rows for b in buffer) < self.cfg.ppo.update_agent_steps
+                   and not self.stop_requested):
                 for i in range(n):
                     self.collector.submit(i)
                 for _ in range(n):
                     batch = self._accept(self.collector.wait())
                     if batch is not None:
                         buffer.append(batch)
-            self._update(buffer)
+            if buffer:
+                self._update(buffer)
 
     # ------------------------------------------------------------------ one result
 

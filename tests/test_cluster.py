@@ -397,6 +397,25 @@ def test_learner_sigkilled_then_resumed_trains_nothing_twice(tmp_path):
     assert all(torch.isfinite(p).all() for p in final["learner"]["net"].values())
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_sigterm_stops_at_an_update_boundary_with_a_checkpoint(tmp_path):
+    run_dir, log = tmp_path / "run", tmp_path / "term.log"
+    args = ("--actors", "0", "--fragment-steps", "4", "--update-agent-steps", "16",
+            "--checkpoint-every", "1000", "--seed", "3", "--run-dir", str(run_dir), *SMALL)
+    with learner_cli(*args, "--total-steps", "100000", log=log) as learner:
+        learner.wait_for("2 updates", lambda: len(metrics(run_dir)) >= 2, every_s=0.05)
+        learner.proc.send_signal(signal.SIGTERM)
+        learner.proc.wait(timeout=120)
+    assert learner.proc.returncode == 0, tail(log)
+    rows = metrics(run_dir)
+    check_updates_consecutive(rows)
+    final = ckpt.load_checkpoint(run_dir / "checkpoints" / ckpt.LATEST)
+    assert final["update"] == rows[-1]["update"]  # the last update is checkpointed
+    assert final["learner"]["agent_steps"] == rows[-1]["agent_steps"] < 100000
+    assert list((run_dir / "plots").glob("*.png"))
+
+
 # --- 4. backpressure and flat memory ------------------------------------------------
 
 
