@@ -145,3 +145,13 @@ def load_latest(ckpt_dir: str | Path) -> tuple[dict[str, Any], Path, list[str]]:
         return best[0], best[1], skipped
     detail = "; ".join(skipped) if skipped else "no checkpoint files"
     raise CheckpointError(f"no loadable checkpoint in {str(ckpt_dir)!r}: {detail}")
+
+
+def load_path(path: str | Path) -> tuple[dict[str, Any], Path]:
+    """A checkpoint file, or a run directory's (or checkpoints folder's) newest good one."""
+    path = Path(path)
+    if path.is_dir():
+        d = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+        state, path, _ = load_latest(d)
+        return state, path
+    return load_checkpoint(path), path

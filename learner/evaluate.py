@@ -96,12 +96,7 @@ def load_policy(path: str | Path) -> Policy:
     resolved training config); the net is rebuilt with that config's camera and
     ``ppo.learn_std`` / ``ppo.init_log_std``. Raises ``CheckpointError`` naming the file.
     """
-    path = Path(path)
-    if path.is_dir():
-        d = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-        state, path, _ = ckpt.load_latest(d)
-    else:
-        state = ckpt.load_checkpoint(path)
+    state, path = ckpt.load_path(path)
     cfg = _config_from_text(state["config_toml"], str(path))
     net_state = state["learner"].get("net") if isinstance(state["learner"], dict) else None
     if not isinstance(net_state, dict):

@@ -40,12 +40,7 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
 
 def export(src: str | Path, out: str | Path) -> Path:
     """Write the slim checkpoint of ``src`` (a run dir or a checkpoint file) to ``out``."""
-    src = Path(src)
-    if src.is_dir():
-        d = src / "checkpoints" if (src / "checkpoints").is_dir() else src
-        state, _, _ = ckpt.load_latest(d)
-    else:
-        state = ckpt.load_checkpoint(src)
+    state, _ = ckpt.load_path(src)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt.atomic_save(slim_state(state), out)
