@@ -306,7 +306,9 @@ class RolloutWorker:
         """Counters since construction (agent_steps, episodes, env_errors, timings, ...) and
         the OS process id (a restarted Ray actor has a new one)."""
         return {"actor_id": self.actor_id, "pid": os.getpid(),
-                "policy_version": self.policy_version, **self._stats}
+                "policy_version": self.policy_version, **self._stats,
+                # the part of env_s spent rendering depth (rebuilt envs restart their count)
+                "render_s": float(sum(env.render_s for env in self.envs))}
 
     def close(self) -> None:
         """Close every env (frees GL resources)."""

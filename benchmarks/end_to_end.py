@@ -49,6 +49,7 @@ def run(tag: str, args: list[str], workdir: Path) -> dict:
         "updates": len(rows),
         "wall_s": last["wall_s"],
         "env_s": sum(s["env_s"] for s in stats),
+        "render_s": sum(s.get("render_s", 0.0) for s in stats),
         "inference_s": sum(s["inference_s"] for s in stats),
         "collect_s": sum(s["collect_s"] for s in stats),
         "update_s": last["time/update_s"],
@@ -85,21 +86,23 @@ def main() -> None:
     ratio = ray["steady"] / serial["steady"]
     for tag, r in (("ray x2", ray), ("serial", serial)):
         print(f"{tag:>7}: {r['steady']:.0f} agent-steps/s steady ({r['updates']} updates, "
-              f"{r['wall_s']:.1f} s); actors: env step {r['env_s']:.1f} s, inference "
+              f"{r['wall_s']:.1f} s); actors: env step {r['env_s']:.1f} s (rendering "
+              f"{r['render_s']:.1f} s), inference "
               f"{r['inference_s']:.1f} s; learner: update {r['update_s']:.1f} s, waiting "
               f"{r['wait_s']:.1f} s, decode+publish {r['transfer_s']:.2f} s; "
               f"{r['bytes_per_step']:.0f} B/agent-step; mean lag {r['lag']:.2f}")
     print(f"ratio ray/serial: {ratio:.2f}")
     if not a.no_append:
         def breakdown(r: dict) -> str:
-            return (f"env {r['env_s']:.1f} / infer {r['inference_s']:.1f} / update "
+            return (f"env {r['env_s']:.1f} (render {r['render_s']:.1f}) / infer "
+                    f"{r['inference_s']:.1f} / update "
                     f"{r['update_s']:.1f} / wait {r['wait_s']:.1f} / transfer "
                     f"{r['transfer_s']:.2f}")
 
         append_row(
             "End-to-end training agent-steps/s (2 Ray actors vs serial loop)",
             ["setup", "ray agent-steps/s", "serial agent-steps/s", "ratio",
-             "ray time s (env/infer/update/wait/transfer)", "serial time s", "machine"],
+             "ray time s (env (render)/infer/update/wait/transfer)", "serial time s", "machine"],
             [f"{2 * a.envs_per_actor} envs x 4 robots, T={a.fragment_steps}, "
              f"update {a.update_agent_steps} x {a.epochs} epochs",
              f"{ray['steady']:.0f}", f"{serial['steady']:.0f}", f"{ratio:.2f}",
