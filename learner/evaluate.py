@@ -61,11 +61,11 @@ from envsim import constants as EC
 from learner import checkpoint as ckpt
 from learner import config as C
 from learner.baselines import CONTROLLERS
+from learner.eval_plots import COLLISION, SUCCESS, TIMEOUT, write_plots
 
 BUILTIN_SCENARIOS = ("square", "circle", "random")
 CONTRACT_KEYS = ("episodes", "success_rate", "collision_rate", "timeout_rate", "extra_time_s",
                  "mean_speed")
-SUCCESS, COLLISION, TIMEOUT = 0, 1, 2
 OUTCOMES = ("success", "collision", "timeout")
 GIF_MAX_FRAMES = 120
 
@@ -306,7 +306,7 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
         report = _report(pol, spec, cfg, records, seed, deterministic, envs,
                          time.perf_counter() - t0)
         if plot_dir is not None:
-            report["plots"] = _plots(Path(plot_dir), records, spec, cfg)
+            report["plots"] = write_plots(Path(plot_dir), records, spec, cfg)
     finally:
         for env in pool:
             env.close()
@@ -476,92 +476,6 @@ def print_report(r: dict[str, Any], console: Any = None) -> None:
         p.add_row(str(row["robot"]), f(row["success_rate"]), f(row["collision_rate"]),
                   f(row["timeout_rate"]))
     console.print(p)
-
-
-# --------------------------------------------------------------------------- plots
-
-
-def _plots(out: Path, recs: list[_Episode], spec: envsim.ScenarioSpec,
-           cfg: envsim.EnvConfig) -> list[str]:
-    """``trajectories.png`` and one GIF per recorded episode; returns the paths written."""
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Polygon
-
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    traced = [r for r in recs if r.path is not None]
-    if traced:
-        fig = Figure(figsize=(max(4.4, 3.2 * len(traced)), 3.5))
-        half = spec.arena_side_m / 2
-        colors = {SUCCESS: "tab:green", COLLISION: "tab:red", TIMEOUT: "tab:gray"}
-        for j, rec in enumerate(traced):
-            ax = fig.add_subplot(1, len(traced), j + 1)
-            ax.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-")
-            for ob in spec.obstacles:
-                ax.add_patch(_obstacle_patch(ob, Circle, Polygon))
-            path = np.stack(rec.path)  # (T, n, 2)
-            for i in range(path.shape[1]):
-                line, = ax.plot(path[:, i, 0], path[:, i, 1], lw=1)
-                c = line.get_color()
-                ax.plot(*rec.starts[i], "o", color=c, ms=4)
-                ax.plot(*rec.goals[i], "*", color=c, ms=8)
-                last = path[~np.isnan(path[:, i, 0]), i][-1]
-                ax.add_patch(Circle(last, EC.ROBOT_RADIUS_M, fill=False,
-                                    color=colors[int(rec.outcome[i])]))
-            ax.set_aspect("equal")
-            ax.set_xlim(-half, half)
-            ax.set_ylim(-half, half)
-            ax.set_title(f"episode {rec.index}", fontsize=9)
-            ax.tick_params(labelsize=7)
-        fig.suptitle("o start, * goal; end: green reached, red collided, gray timeout",
-                     fontsize=7)
-        fig.tight_layout()
-        p = out / "trajectories.png"
-        fig.savefig(p, dpi=90)
-        written.append(str(p))
-    for rec in recs:
-        if rec.frames:
-            p = out / f"episode_{rec.index:03d}.gif"
-            _gif(p, rec, cfg)
-            written.append(str(p))
-    return written
-
-
-def _obstacle_patch(ob: Any, Circle: Any, Polygon: Any) -> Any:
-    if isinstance(ob, envsim.CylinderObstacle):
-        return Circle(ob.center, ob.radius_m, color="0.6")
-    c, s = np.cos(ob.yaw_rad), np.sin(ob.yaw_rad)
-    hx, hy = ob.half_size
-    corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]) @ np.array([[c, s], [-s, c]])
-    return Polygon(corners + np.asarray(ob.center), color="0.6")
-
-
-def _gif(path: Path, rec: _Episode, cfg: envsim.EnvConfig) -> None:
-    """Top view beside robot_0's newest depth frame, at real time, with PillowWriter."""
-    from matplotlib.animation import PillowWriter
-    from matplotlib.figure import Figure
-
-    cam = cfg.camera
-    fig = Figure(figsize=(6.4, 3.2))
-    ax_top, ax_depth = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    top, depth_mm, _ = rec.frames[0]
-    im_top = ax_top.imshow(top)
-    im_depth = ax_depth.imshow(envsim.depth_mm_to_m(depth_mm), cmap="viridis",
-                               vmin=cam.min_range_m, vmax=cam.max_range_m)
-    fig.colorbar(im_depth, ax=ax_depth, fraction=0.04, label="m")
-    for ax in (ax_top, ax_depth):
-        ax.set_xticks([])
-        ax.set_yticks([])
-    ax_depth.set_title("robot_0 depth", fontsize=8)
-    title = ax_top.set_title("", fontsize=8)
-    fig.tight_layout()
-    writer = PillowWriter(fps=1.0 / (rec.stride * rec.dt))
-    with writer.saving(fig, str(path), dpi=60):
-        for top, depth_mm, step in rec.frames:
-            im_top.set_data(top)
-            im_depth.set_data(envsim.depth_mm_to_m(depth_mm))
-            title.set_text(f"episode {rec.index}  t = {step * rec.dt:.1f} s")
-            writer.grab_frame()
 
 
 # --------------------------------------------------------------------------- CLI
