@@ -192,7 +192,8 @@ class RunConfig:
     """Where the run writes, how long it runs, and on what."""
 
     run_dir: str = _f("", "run directory; empty = runs/<UTC timestamp>", "str")
-    total_steps: int = _f(2_000_000, "stop after this many trained agent-steps", "int",
+    total_steps: int = _f(500_000, "stop after this many trained agent-steps (the default "
+                          "preset learned the square in 420k, ~25 min on 2 cores)", "int",
                           lo=1, hi=10**12)
     seed: int = _f(0, "seed of the learner and (offset per actor) of the envs", "int",
                    lo=0, hi=2**31 - 1)
