@@ -440,7 +440,7 @@ def test_inflight_bounded_and_memory_flat_over_hundreds_of_batches(tmp_path):
                                 plasma_bytes(raylet)))
             except (OSError, RuntimeError):
                 break  # exiting
-            time.sleep(0.25)
+            time.sleep(0.05)  # a quiet machine runs the 300 batches in ~6 s: sample often
         learner.finish(timeout_s=120)
     (tmp_path / "memory.json").write_text(json.dumps(samples))  # for a look after a failure
 
