@@ -307,7 +307,7 @@ def test_actors_spread_over_two_ray_start_nodes(tmp_path):
 def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
     run_dir, log = tmp_path / "run", tmp_path / "learner.log"
     with learner_cli("--actors", "2", "--fragment-steps", "16", "--update-agent-steps", "64",
-                     "--total-steps", "1280", "--seed", "1", "--checkpoint-every", "1000",
+                     "--total-steps", "100000", "--seed", "1", "--checkpoint-every", "1000",
                      "--run-dir", str(run_dir), *SMALL, log=log) as learner:
         learner.wait_for("a first update", lambda: metrics(run_dir))
         victim, survivor = learner.wait_for(
@@ -318,13 +318,19 @@ def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
         # Ray starts a new process for the actor: a third pid under the same raylet
         learner.wait_for("the restarted actor's process",
                          lambda: set(rollout_workers(learner.pid)) - {victim, survivor}, 60)
+        # Train on long enough for the new process to start up and deliver fragments (a fixed
+        # step budget ended before that on a fast machine), then stop it cleanly.
+        restarted_at = metrics(run_dir)[-1]["update"]
+        learner.wait_for("20 more updates", lambda: metrics(run_dir)[-1]["update"]
+                         >= restarted_at + 20, 180)
+        learner.proc.send_signal(signal.SIGTERM)
         out = learner.finish()
     assert "actor restarts 1" in out, tail(log)
 
     rows = metrics(run_dir)
     check_updates_consecutive(rows)
     last = rows[-1]
-    assert last["actor_restarts"] == 1 and last["agent_steps"] >= 1280
+    assert last["actor_restarts"] == 1 and last["update"] >= restarted_at + 20
     assert all(r["bad_batches"] == 0 and r["actor_errors"] == 0 for r in rows)
     after = [r for r in rows if r["actor_restarts"] == 1]
     assert after and after[0]["update"] > killed_at and len(after) >= 2  # updates went on
