@@ -84,6 +84,9 @@ class SerialCollector:
             row["stats"] = self.worker.stats()
         return [row]
 
+    def mark_restarted(self, i: int) -> None:
+        """An in-process worker is never restarted; nothing to do."""
+
     def shutdown(self) -> None:
         self.worker.close()
 
@@ -159,6 +162,11 @@ class RayCollector:
         self.pending[self.actors[i].collect_bytes.remote()] = i
         self.inflight[i] += 1
         self.max_inflight[i] = max(self.max_inflight[i], self.inflight[i])
+
+    def mark_restarted(self, i: int) -> None:
+        """Actor ``i``'s process was replaced without a failed call: count it, resend weights."""
+        self.restarts[i] += 1
+        self.sent[i] = None
 
     def _probe(self, i: int) -> None:
         self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i

@@ -182,7 +182,17 @@ class Trainer:
         finally:
             self._times["decode_s"] += time.perf_counter() - t0
         lag = self.learner.version - batch.policy_version
-        if batch.policy_version < 0 or lag > self.cfg.rollout.max_policy_lag:
+        if batch.policy_version < 0:
+            # Weights go out before every actor's first collect, so version -1 means the
+            # process was restarted between calls (a SIGKILL while idle: no call failed).
+            c["actor_restarts"] += 1
+            self.collector.mark_restarted(res.actor)
+            self.display.message(f"[warn] actor {res.actor} came back with fresh weights (it "
+                                 "was restarted between calls); sending the latest again")
+            self.run.write_actors(self.collector.info(), self.collector.mode)
+            c["stale_batches"] += 1
+            return None
+        if lag > self.cfg.rollout.max_policy_lag:
             c["stale_batches"] += 1
             return None
         c["batches"] += 1

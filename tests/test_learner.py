@@ -166,5 +166,12 @@ def test_trainer_drops_bad_and_stale_batches(tmp_path, batches):
         learner.version = 1  # the batch acted with version 0: lag 1 > max_policy_lag 0
         assert t._accept(Result(0, OK, payload=good)) is None
         assert t.counters["stale_batches"] == 1 and t.counters["batches"] == 1
+        # A batch acted with a worker's own initial weights (version -1) means its process
+        # was restarted between calls: counted as a restart, dropped, never trained on.
+        fresh = TrajectoryBatch.from_bytes(good)
+        fresh.policy_version = -1
+        assert t._accept(Result(0, OK, payload=fresh.to_bytes())) is None
+        assert t.counters["actor_restarts"] == 1 and t.counters["stale_batches"] == 2
+        assert t.counters["batches"] == 1
     finally:
         collector.shutdown()
