@@ -246,9 +246,9 @@ class SwarmEnv:
             truncated = active & ~terminated
         if self.step_count >= self.max_steps:
             truncated |= active & ~terminated
-        # Everyone who acted sees the world after the step, including robots that just left.
-        self._write_poses()
-        mujoco.mj_kinematics(self.model, self.data)
+        # Everyone who acted sees the world after the step, including robots that just left:
+        # the last substep already wrote every pose and ran mj_kinematics (poses change only
+        # there, and the first substep always runs), so render as the model stands.
         self._render(active)
         self._hist[active, :-1] = self._hist[active, 1:]
         self._hist[active, -1] = self._frame[active]
