@@ -484,7 +484,19 @@ def save(cfg: TrainConfig, path: str | Path) -> None:
 def load(path: str | Path) -> TrainConfig:
     """Read a resolved config back. Every key is present, so the preset only supplies the
     dataclass shape; the result equals the config that was saved."""
-    raw = load_toml(path)
+    return _resolved(load_toml(path), str(path))
+
+
+def loads(text: str, source: str = "config_toml") -> TrainConfig:
+    """:func:`load` for TOML text (a checkpoint's ``config_toml``)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source} is not valid TOML: {e}") from None
+    return _resolved(raw, source)
+
+
+def _resolved(raw: dict[str, Any], path: str) -> TrainConfig:
     name = raw.get("preset", "default")
     # A saved table is complete: wrap it so apply() replaces the preset's instead of merging.
     whole = {s: {k: _Whole(v) if isinstance(v, Mapping) else v for k, v in raw[s].items()}

@@ -45,7 +45,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -114,17 +113,13 @@ def load_policy(path: str | Path) -> Policy:
 
 
 def _config_from_text(text: str, source: str) -> C.TrainConfig:
-    """The TrainConfig of a checkpoint's ``config_toml`` (through ``config.load``, which reads
-    a file, so the saved config is checked exactly as ``--resume`` checks it)."""
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "config.toml"
-        p.write_text(text)
-        try:
-            return C.load(p)
-        except C.ConfigError as e:
-            raise ckpt.CheckpointError(
-                f"checkpoint {source!r}: its saved config is invalid: "
-                f"{str(e).replace(str(p), 'config_toml')}") from None
+    """The TrainConfig of a checkpoint's ``config_toml``, checked exactly as ``--resume``
+    checks a saved ``config.toml``."""
+    try:
+        return C.loads(text, "config_toml")
+    except C.ConfigError as e:
+        raise ckpt.CheckpointError(
+            f"checkpoint {source!r}: its saved config is invalid: {e}") from None
 
 
 def _env_config(cfg: C.TrainConfig | None, max_steps: int,
