@@ -43,6 +43,15 @@ class CameraConfig(DepthSpec):
     """
 
     render_scale: int = 1
+    noise_scale: float = 0.0
+    """Range-dependent Kinect depth noise, in units of the Nguyen et al. model
+    (``envsim/sensor.py``); 0 = a perfect renderer."""
+    dropout: float = 0.0
+    """Probability that a pixel has no return (reads as ``max_range_m``)."""
+    height_jitter_m: float = 0.0
+    """Half-width of the per-episode uniform jitter of the camera height."""
+    pitch_jitter_deg: float = 0.0
+    """Half-width of the per-episode uniform jitter of the camera pitch."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -61,6 +70,12 @@ class CameraConfig(DepthSpec):
             raise ValueError(
                 f"camera range min_range_m={self.min_range_m!r}, max_range_m="
                 f"{self.max_range_m!r} is invalid; need 0.01 <= min < max <= 60 m")
+        for name, v, hi in (("noise_scale", self.noise_scale, 10.0),
+                            ("dropout", self.dropout, 0.5),
+                            ("height_jitter_m", self.height_jitter_m, 0.1),
+                            ("pitch_jitter_deg", self.pitch_jitter_deg, 15.0)):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= hi:
+                raise ValueError(f"camera.{name}={v!r} is out of range; allowed 0..{hi}")
         if self.max_range_m * 1000 > np.iinfo(np.uint16).max:
             raise ValueError(f"camera.max_range_m={self.max_range_m!r} does not fit uint16 mm")
 

@@ -65,7 +65,8 @@ class SwarmParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         ds = swarm.depth_spec
-        d_max = float(np.float32(swarm.spec.arena_side_m * math.sqrt(2) + 2.0))
+        side = getattr(swarm.source, "max_arena_side_m", swarm.spec.arena_side_m)
+        d_max = float(np.float32(side * math.sqrt(2) + 2.0))
         self._obs_space = spaces.Dict({
             "depth": spaces.Box(ds.min_range_m, ds.max_range_m,
                                 (ds.history, ds.height, ds.width), np.float32),
@@ -105,7 +106,8 @@ class SwarmParallelEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs = self.swarm.reset(seed=seed)
-        self.agents = list(self.possible_agents)
+        # A scene mix may place fewer robots than the model has room for.
+        self.agents = [a for a in self.possible_agents if self.swarm.alive[self._index[a]]]
         return self._obs_dict(obs, self.agents), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]):

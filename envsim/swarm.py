@@ -23,8 +23,10 @@ import numpy as np
 from envsim import constants as C
 from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
+from envsim.mix import SceneMix, Source, build_source
 from envsim.reward import TERMS, RewardConfig, reward_terms
-from envsim.scenario import ScenarioSpec, build_scenario
+from envsim.scenario import ScenarioSpec
+from envsim.sensor import SensorModel
 from envsim.world import TOP_VIEW_PX, agent_name, build_mjcf, wrap_angle
 
 ACTION_LOW = np.array([C.LINEAR_VEL_MIN, -C.ANGULAR_VEL_MAX], dtype=np.float32)
@@ -135,20 +137,45 @@ class SwarmEnv:
         **overrides: Any,
     ):
         self.config, scenario_kwargs = split_overrides({**overrides, "config": config})
-        self.spec: ScenarioSpec = build_scenario(scenario, **scenario_kwargs)
-        self.n_agents = self.spec.n_robots
+        self.source: Source = build_source(scenario, **scenario_kwargs)
+        mix = isinstance(self.source, SceneMix)
+        # A mix may give each episode another robot count: the model has room for the most.
+        self.n_agents = self.source.max_robots if mix else self.source.n_robots
         self.agents = [agent_name(i) for i in range(self.n_agents)]
         cam = self.config.camera
         self.depth_spec: DepthSpec = cam.spec
         self.dt = float(self.config.dt_s)
         self.max_steps = self.config.max_steps
+        self._rng = np.random.default_rng(seed)
+        self._sensor = SensorModel(cam, seed)
+        self._cameras: DepthCameras | None = None  # GL is created lazily, in the rendering process
+        self._top: _TopView | None = None
+        first = self.source.sample(np.random.default_rng(seed)) if mix else self.source
+        self._build(first)
+        n, h = self.n_agents, cam.history
+        self._hist = np.zeros((n, h, cam.height, cam.width), dtype=np.uint16)
+        self._frame = np.zeros((n, cam.height, cam.width), dtype=np.uint16)
+        self._pose = np.zeros((n, 3))
+        self.goals = np.zeros((n, 2))
+        self._vel = np.zeros((n, 2), dtype=np.float32)
+        self.alive = np.zeros(n, dtype=bool)
+        self.n_robots = first.n_robots  # robots in the current episode (<= n_agents)
+        self.step_count = 0
+        self._needs_reset = True
+        self.render_s = 0.0  # wall seconds spent rendering depth, for profiles and benchmarks
+        self.rebuilds = 0  # models rebuilt because an episode's walls or obstacles changed
+
+    def _build(self, spec: ScenarioSpec) -> None:
+        """Build the MuJoCo model of ``spec``'s arena and obstacles with ``n_agents`` robots."""
+        cam = self.config.camera
+        self.spec: ScenarioSpec = spec
         cols, rows = tile_grid(self.n_agents, cam.render_width, cam.render_height)
         xml = build_mjcf(
-            self.spec, hfov_deg=cam.hfov_deg, width=cam.width, height=cam.height,
+            spec, hfov_deg=cam.hfov_deg, width=cam.width, height=cam.height,
             near_m=cam.near_m, far_m=cam.far_m,
             offscreen_width=max(cols * cam.render_width, TOP_VIEW_PX),
             offscreen_height=max(rows * cam.render_height, TOP_VIEW_PX),
-            timestep_s=self.dt / self.config.substeps)
+            timestep_s=self.dt / self.config.substeps, n_bodies=self.n_agents)
         self.mjcf = xml
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -161,20 +188,17 @@ class SwarmEnv:
         self._geom_to_agent = np.full(m.ngeom, -1, dtype=np.int64)
         self._geom_to_agent[self._geom] = np.arange(self.n_agents)
         self._cam_ids = [mujoco.mj_name2id(m, obj.mjOBJ_CAMERA, f"{a}/depth") for a in self.agents]
+        self._cam_pose0 = (m.cam_pos[self._cam_ids].copy(), m.cam_quat[self._cam_ids].copy())
         self._goal_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{a}/goal") for a in self.agents]
-        self._cameras: DepthCameras | None = None  # GL is created lazily, in the rendering process
-        self._top: _TopView | None = None
-        self._rng = np.random.default_rng(seed)
-        n, h = self.n_agents, cam.history
-        self._hist = np.zeros((n, h, cam.height, cam.width), dtype=np.uint16)
-        self._frame = np.zeros((n, cam.height, cam.width), dtype=np.uint16)
-        self._pose = np.zeros((n, 3))
-        self.goals = np.zeros((n, 2))
-        self._vel = np.zeros((n, 2), dtype=np.float32)
-        self.alive = np.zeros(n, dtype=bool)
-        self.step_count = 0
-        self._needs_reset = True
-        self.render_s = 0.0  # wall seconds spent rendering depth, for profiles and benchmarks
+
+    def _use(self, spec: ScenarioSpec) -> None:
+        """Make ``spec`` the current scene, rebuilding the model when its arena or obstacles
+        differ from the model's (robot starts and goals need no rebuild)."""
+        if (spec.arena_side_m, spec.obstacles) != (self.spec.arena_side_m, self.spec.obstacles):
+            self.close()
+            self._build(spec)
+            self.rebuilds += 1
+        self.spec = spec
 
     @classmethod
     def from_overrides(cls, scenario: str | ScenarioSpec = "square", seed: int | None = None,
@@ -193,18 +217,26 @@ class SwarmEnv:
     def reset(self, seed: int | None = None) -> BatchObs:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+            self._sensor.reseed(seed)
+        if isinstance(self.source, SceneMix):
+            self._use(self.source.sample(self._rng))
         starts, goals = self.spec.sample(self._rng)
-        self._pose[:] = starts
+        k = self.n_robots = len(starts)
+        self._pose[:] = 0.0
+        self._pose[:k] = starts
         self._pose[:, 2] = wrap_angle(self._pose[:, 2])
-        self.goals[:] = goals
+        self.goals[:] = 0.0
+        self.goals[:k] = goals
         self._vel[:] = 0.0
-        self.alive[:] = True
+        self.alive[:] = False
+        self.alive[:k] = True
+        self._sensor.jitter_cameras(self.model, self._cam_ids, self._cam_pose0)
         self.step_count = 0
         self._needs_reset = False
-        self.model.site_pos[self._goal_sites, :2] = goals
+        self.model.site_pos[self._goal_sites, :2] = self.goals
         self._write_poses()
         mujoco.mj_kinematics(self.model, self.data)
-        self._render(np.ones(self.n_agents, dtype=bool))
+        self._render(self.alive)
         self._hist[:] = self._frame[:, None]
         return self._obs()
 
@@ -330,6 +362,7 @@ class SwarmEnv:
         if self._cameras is None:
             self._cameras = DepthCameras(self.model, self._cam_ids, self.config.camera)
         self._cameras.render_mm(self.data, out=self._frame, which=which)
+        self._sensor.corrupt(self._frame, which)
         self.render_s += time.perf_counter() - t0
 
     def _obs(self) -> BatchObs:

@@ -43,11 +43,14 @@ def build_mjcf(
     offscreen_width: int,
     offscreen_height: int,
     timestep_s: float,
+    n_bodies: int | None = None,
 ) -> str:
     """Return the MJCF text for ``spec`` with cameras of the given intrinsics.
 
     ``near_m`` / ``far_m`` become MuJoCo's clip planes (``visual/map`` is relative to the
     model extent, which we pin with ``statistic/extent`` so the planes are exact).
+    ``n_bodies`` robot bodies are built (default: the scene's robots); a scene mix builds the
+    most robots any of its scenes has and parks the unused ones outside the arena.
     """
     half = spec.arena_side_m / 2.0
     t = C.WALL_THICKNESS_M
@@ -61,9 +64,10 @@ def build_mjcf(
         f'  <statistic extent="{extent:.6g}" center="0 0 0.5"/>',
         "  <visual>",
         f'    <global offwidth="{offscreen_width}" offheight="{offscreen_height}"/>',
-        # No multisampling (each pixel is the sample at its centre, as a ray sees it) and 128
-        # slices per cylinder (the polygon is within 0.06 mm of the true radius).
-        '    <quality offsamples="0" shadowsize="0" numslices="128"/>',
+        # No multisampling (each pixel is the sample at its centre, as a ray sees it) and 32
+        # slices per cylinder: the polygon is within 0.9 mm of the true radius (under the 1 mm
+        # depth quantum), and with n robots seeing n cylinders it renders 2-3x faster than 128.
+        '    <quality offsamples="0" shadowsize="0" numslices="32"/>',
         f'    <map znear="{near_m / extent:.9g}" zfar="{far_m / extent:.9g}"/>',
         "  </visual>",
         "  <worldbody>",
@@ -96,7 +100,7 @@ def build_mjcf(
                 f'{o.center[1]:.6g} {hz:.6g}" size="{o.radius_m:.6g} {hz:.6g}" contype="1" '
                 f'conaffinity="1" rgba="{OBSTACLE_RGBA}"/>')
     rh = C.ROBOT_HEIGHT_M / 2.0
-    for i in range(spec.n_robots):
+    for i in range(spec.n_robots if n_bodies is None else n_bodies):
         a = agent_name(i)
         # Goal markers are sites in group 4: drawn in the top view, never in depth images.
         lines.append(

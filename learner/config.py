@@ -126,6 +126,10 @@ class PPOConfig:
                              "float", lo=-10.0, hi=2.0)
     update_agent_steps: int = _f(4096, "agent-steps (samples) per update; whole fragments are "
                                  "buffered until at least this many", "int", lo=1, hi=10**7)
+    anneal_lr: bool = _f(False, "anneal the learning rate linearly from lr to lr_final_frac * lr "
+                         "over run.total_steps (CleanRL's anneal_lr)", "bool")
+    lr_final_frac: float = _f(0.0, "the annealed learning rate's final fraction of lr", "float",
+                              lo=0.0, hi=1.0)
     target_kl: float | None = _f(None, "stop the epochs of an update early once approx_kl "
                                  "exceeds this; 'none' = never", "float", lo=0.0, hi=10.0,
                                  lo_open=True, optional=True)
@@ -167,8 +171,9 @@ class EnvSection:
     ``envsim.EnvConfig`` (``reward`` onto ``envsim.RewardConfig``, ``camera`` onto
     ``envsim.CameraConfig``) and names any key envsim rejects."""
 
-    scenario: str = _f("square", "built-in scenario (square | circle | random) or a TOML path",
-                       "str")
+    scenario: str = _f("square", "built-in scenario (square | circle | random), a scene family "
+                       "(swap | bottleneck | corridor | crossing), a scene mix (generalist) or a "
+                       "TOML path (a scene or a mix)", "str")
     scenario_kwargs: dict = _f({}, "options of the scenario generator, e.g. jitter = true",
                                "table")
     max_steps: int = _f(1000, "episode truncation (the paper's Max Timesteps)", "int",
@@ -271,6 +276,10 @@ def paper() -> TrainConfig:
     )
 
 
+DEFAULT_SENSOR = {"noise_scale": 1.0, "dropout": 0.01, "height_jitter_m": 0.02,
+                  "pitch_jitter_deg": 2.0}
+
+
 def default() -> TrainConfig:
     """The settings we expect to learn best.
 
@@ -292,21 +301,31 @@ def default() -> TrainConfig:
       progress term made the robots spin.
     - a collision ends only the robot that collided: the other robots keep learning from the
       rest of their episode instead of being reset.
-    - jittered square (+-0.3 m starts and goals, +-0.2 rad headings): Section 4 asks for more
-      stochasticity so the policy does not memorise one scene.
+    - the ``generalist`` scene mix (``envsim/scenes/generalist.toml``): circles of 2-12 robots,
+      random layouts of 2-10 in 8-14 m arenas, random layouts with 2-6 random boxes and
+      cylinders, two-robot swaps past an obstacle, bottlenecks, corridors, crossing flows and
+      the jittered square, drawn anew every episode. Trained on the square alone the policy
+      learned a passing convention for that scene and drove into the first pillar elsewhere;
+      Section 4 of the paper asks for random scenarios for the same reason.
+    - mild sensor realism (``DEFAULT_SENSOR``): Kinect-like range-dependent depth noise,
+      1 % missing pixels, +-2 cm camera height and +-2 deg pitch per episode, so the policy
+      does not depend on a perfect renderer.
+    - learning rate annealed linearly to 10 % over the run and an epoch stop at approx_kl
+      0.05: the square-only run collapsed twice late in training at a constant rate.
     - asynchronous collection, 2 actors x 2 envs x 128-step fragments (4 robots each), lag of
       at most 4 versions: throughput without going far off-policy.
     """
     return TrainConfig(
         preset="default",
-        ppo=PPOConfig(reward_scale=0.1, epochs=3, minibatches=4),
+        ppo=PPOConfig(reward_scale=0.1, epochs=3, minibatches=4, anneal_lr=True,
+                      lr_final_frac=0.1, target_kl=0.05),
         rollout=RolloutConfig(),
-        env=EnvSection(scenario="square", scenario_kwargs={"jitter": True}, max_steps=400,
+        env=EnvSection(scenario="generalist", scenario_kwargs={}, max_steps=400,
                        collision_ends="agent",
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
-                       camera={}),
-        run=RunConfig(),
+                       camera=dict(DEFAULT_SENSOR)),
+        run=RunConfig(total_steps=1_500_000),
     )
 
 
@@ -324,7 +343,8 @@ def preset(name: str) -> TrainConfig:
 
 
 def build_env(env: EnvSection) -> tuple[Any, Any]:
-    """``(envsim.EnvConfig, envsim.ScenarioSpec)`` of an env section, checked by envsim.
+    """``(envsim.EnvConfig, scene)`` of an env section, checked by envsim; the scene is an
+    ``envsim.ScenarioSpec`` or an ``envsim.SceneMix``.
 
     envsim is imported here, not at module level, so reading a config does not load MuJoCo.
     Any value envsim rejects becomes a :class:`ConfigError` naming the ``env.`` key.
@@ -348,7 +368,7 @@ def build_env(env: EnvSection) -> tuple[Any, Any]:
     except (TypeError, ValueError) as e:
         raise wrap("env", e) from None
     try:
-        spec = envsim.build_scenario(env.scenario, **env.scenario_kwargs)
+        spec = envsim.build_source(env.scenario, **env.scenario_kwargs)
     except (TypeError, ValueError) as e:
         raise wrap(f"env.scenario = {env.scenario!r}, env.scenario_kwargs = "
                    f"{env.scenario_kwargs!r}", e) from None

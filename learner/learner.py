@@ -57,6 +57,15 @@ class Learner:
         version."""
         return state_dict_to_numpy(self.net), self.version
 
+    def set_lr(self, lr: float) -> None:
+        """Set the learning rate of every parameter group (the annealing schedule)."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
     # ------------------------------------------------------------------ update
 
     def train(self, batches: list) -> dict[str, float]:
@@ -112,6 +121,7 @@ class Learner:
             "policy/advantage_mean": float(s.advantages.mean()),
             "policy/return_mean": float(s.returns.mean()),
             "policy/epochs_run": float(epochs_run),
+            "policy/lr": self.lr,
             "policy_lag_mean": float(lag.mean()),
             "policy_lag_max": float(lag.max()),
             "learner/samples": float(n),

@@ -219,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         collector = RayCollector(r.actors, worker_kwargs, actor_env_vars(cfg))
     done_steps = int(state["learner"]["agent_steps"]) if state is not None else 0
     display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
-    trainer = Trainer(cfg, run, learner, collector, spec.arena_side_m, display)
+    arena = getattr(spec, "max_arena_side_m", None) or spec.arena_side_m
+    trainer = Trainer(cfg, run, learner, collector, arena, display)
     # SIGTERM (a scheduler, `kill`) and Ctrl-C stop cleanly at the next update boundary.
     signal.signal(signal.SIGTERM, trainer.request_stop)
     signal.signal(signal.SIGINT, trainer.request_stop)

@@ -142,3 +142,10 @@ def explained_variance(y_pred: np.ndarray, y_true: np.ndarray) -> float:
     y_true = np.asarray(y_true, np.float64)
     var_y = np.var(y_true)
     return float("nan") if var_y == 0 else float(1.0 - np.var(y_true - y_pred) / var_y)
+
+
+def linear_lr(lr: float, agent_steps: int, total_steps: int, final_frac: float = 0.0) -> float:
+    """CleanRL's ``anneal_lr``, by agent-steps: ``lr`` at the start, ``final_frac * lr`` once
+    ``total_steps`` are trained (and after)."""
+    frac = 1.0 - min(max(agent_steps / max(total_steps, 1), 0.0), 1.0)
+    return lr * (final_frac + (1.0 - final_frac) * frac)

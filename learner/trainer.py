@@ -26,6 +26,7 @@ import torch
 from actors import BatchFormatError, TrajectoryBatch
 from learner import checkpoint as ckpt
 from learner import config as C
+from learner import ppo
 from learner.collect import DIED, ERROR, Result
 from learner.display import Display
 from learner.episodes import EpisodeLog
@@ -210,6 +211,10 @@ class Trainer:
 
     def _update(self, buffer: list[TrajectoryBatch]) -> None:
         c = self.counters
+        p = self.cfg.ppo
+        if p.anneal_lr:
+            self.learner.set_lr(ppo.linear_lr(p.lr, self.learner.agent_steps,
+                                              self.cfg.run.total_steps, p.lr_final_frac))
         t0 = time.perf_counter()
         m = self.learner.train(buffer)
         self._times["update_s"] += time.perf_counter() - t0

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 
+import envsim
 from learner import config as C
 
 
@@ -45,8 +46,16 @@ def test_default_preset_differs_where_documented():
     assert d.ppo.max_grad_norm == 0.5 and d.ppo.minibatches > 1
     assert d.env.reward["progress_weight"] == 2.5 and d.env.reward["rotation_threshold"] > 0
     assert d.env.collision_ends == "agent"
-    _, spec = C.build_env(d.env)
-    assert spec.noise.start_xy_m > 0  # jittered square
+    assert d.ppo.anneal_lr and d.ppo.target_kl is not None
+    env_cfg, mix = C.build_env(d.env)
+    assert isinstance(mix, envsim.SceneMix) and mix.name == "generalist"
+    assert env_cfg.camera.noise_scale > 0 and env_cfg.camera.dropout > 0
+    paper_cfg, _ = C.build_env(C.paper().env)
+    assert paper_cfg.camera.noise_scale == 0 and paper_cfg.camera.dropout == 0
+    assert not C.paper().ppo.anneal_lr
+    # the paper's square alone stays one --set away
+    _, square = C.build_env(C.apply(d, C.parse_assignment("env.scenario=square")).env)
+    assert isinstance(square, envsim.ScenarioSpec) and square.n_robots == 4
 
 
 def test_toml_layering_preset_then_file_then_cli(tmp_path):

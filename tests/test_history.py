@@ -166,3 +166,26 @@ def test_missing_context_is_a_format_error():
     b = _hand_batch([0, 0, 1], [0, 0, 1], context=False)
     with pytest.raises(BatchFormatError, match="context_slot"):
         rebuild_history(b)
+
+
+def test_history_with_robot_counts_that_change_per_episode():
+    """Envs of one actor with different robot counts (a mix of circles of 2..4 robots):
+    worker -> real bytes -> rebuilt histories equal the envs' own, and no row of a robot
+    absent from its episode is on the wire."""
+    mix = envsim.SceneMix("c", (envsim.MixEntry("circle", 1.0, "circle",
+                                                {"n_robots": (2, 4), "radius_m": 2.0}),))
+    cfg = envsim.EnvConfig(max_steps=6, collision_ends="agent")
+    w = RolloutWorker(0, cfg, mix, n_envs=3, fragment_steps=7, seed=5, keep_full_history=True)
+    straight_ahead(w)
+    try:
+        counts = set()
+        for _ in range(4):
+            before = [env.n_robots for env in w.envs]
+            b = check_fragment(w)
+            counts.update(before)
+            counts.update(env.n_robots for env in w.envs)
+            assert b.n_agents == 4
+        assert len(counts) >= 2
+        assert w.stats()["env_errors"] == 0
+    finally:
+        w.close()

@@ -175,3 +175,29 @@ def test_trainer_drops_bad_and_stale_batches(tmp_path, batches):
         assert t.counters["batches"] == 1
     finally:
         collector.shutdown()
+
+
+def test_learning_rate_schedule():
+    from learner.ppo import linear_lr
+    assert linear_lr(3e-4, 0, 1000) == pytest.approx(3e-4)
+    assert linear_lr(3e-4, 500, 1000) == pytest.approx(1.5e-4)
+    assert linear_lr(3e-4, 1000, 1000) == 0.0
+    assert linear_lr(3e-4, 5000, 1000, final_frac=0.1) == pytest.approx(3e-5)
+    assert linear_lr(3e-4, 500, 1000, final_frac=0.1) == pytest.approx(3e-4 * 0.55)
+    learner = Learner(envsim.CameraConfig().spec, small_ppo(), seed=0)
+    learner.set_lr(1e-5)
+    assert learner.lr == 1e-5
+    assert all(g["lr"] == 1e-5 for g in learner.optimizer.param_groups)
+
+
+def test_train_on_batches_of_envs_with_different_robot_counts():
+    mix = envsim.SceneMix("c", (envsim.MixEntry("circle", 1.0, "circle",
+                                                {"n_robots": (2, 5), "radius_m": 2.5}),))
+    w = RolloutWorker(0, envsim.EnvConfig(max_steps=8), mix, n_envs=3, fragment_steps=10,
+                      seed=2)
+    learner = Learner(w.depth_spec, small_ppo(), seed=0)
+    w.set_weights(*learner.weights())
+    batches = [TrajectoryBatch.from_bytes(w.collect().to_bytes()) for _ in range(2)]
+    w.close()
+    m = learner.train(batches)
+    assert learner.version == 1 and np.isfinite(m["losses/total"])

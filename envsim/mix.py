@@ -1,0 +1,221 @@
+"""Scene mixes: a weighted list of scene families or TOML scenes, sampled per episode.
+
+A :class:`SceneMix` is what an env draws its next scene from when a run should see many:
+every ``reset`` picks an entry with probability proportional to its weight, then draws that
+entry's parameters (see :mod:`envsim.generators`). Envs built from a mix have room for the
+largest robot count any entry can produce (:attr:`SceneMix.max_robots`); an episode with fewer
+robots leaves the rest parked outside the arena, never observed and never on the wire.
+
+TOML format (``envsim/scenes/<name>.toml`` are the built-in mixes, e.g. ``generalist``)::
+
+    name = "my-mix"
+
+    [[scene]]
+    weight = 2.0                 # relative; default 1
+    generator = "circle"         # a family of envsim.generators
+    n_robots = [4, 12]           # a range: drawn every episode (integers inclusive)
+    radius_m = [3.0, 4.5]
+
+    [[scene]]
+    weight = 1.0
+    file = "scenes/warehouse.toml"   # a fixed TOML scene, relative to this file
+
+:func:`build_source` turns a name, a path or a spec into what :class:`envsim.SwarmEnv` draws
+from: a fixed :class:`~envsim.scenario.ScenarioSpec` or a :class:`SceneMix`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envsim import generators as G
+from envsim.scenario import (
+    GENERATORS,
+    MAX_ROBOTS,
+    ScenarioError,
+    ScenarioSpec,
+    build_scenario,
+    load_scenario,
+    scenario_from_dict,
+)
+
+SCENES_DIR = Path(__file__).parent / "scenes"
+
+
+@dataclass(frozen=True)
+class MixEntry:
+    """One entry of a mix: a family with parameters, or a fixed scene."""
+
+    label: str
+    weight: float = 1.0
+    generator: str | None = None
+    params: Mapping[str, Any] = field(default_factory=dict)
+    spec: ScenarioSpec | None = None
+
+    def draw(self, rng: np.random.Generator) -> ScenarioSpec:
+        if self.spec is not None:
+            return self.spec
+        assert self.generator is not None
+        return G.FAMILIES[self.generator](rng, **self.params)
+
+    @property
+    def max_robots(self) -> int:
+        if self.spec is not None:
+            return self.spec.n_robots
+        return G.max_robots(self.generator, self.params)
+
+    @property
+    def max_arena_side_m(self) -> float:
+        if self.spec is not None:
+            return self.spec.arena_side_m
+        return G.max_arena(self.generator, self.params)
+
+
+@dataclass(frozen=True)
+class SceneMix:
+    """A weighted list of :class:`MixEntry`; :meth:`sample` draws one episode's scene."""
+
+    name: str
+    entries: tuple[MixEntry, ...]
+
+    def __post_init__(self) -> None:
+        if not self.entries:
+            raise ScenarioError(f"mix {self.name!r} has no [[scene]] entries")
+        for e in self.entries:
+            if not (isinstance(e.weight, int | float) and 0 < e.weight < float("inf")):
+                raise ScenarioError(f"mix {self.name!r}: scene {e.label!r} weight = "
+                                    f"{e.weight!r}; allowed: a number > 0")
+        if self.max_robots > MAX_ROBOTS:
+            raise ScenarioError(f"mix {self.name!r} can place {self.max_robots} robots; allowed "
+                                f"at most {MAX_ROBOTS}")
+
+    @property
+    def probabilities(self) -> np.ndarray:
+        w = np.array([e.weight for e in self.entries], dtype=np.float64)
+        return w / w.sum()
+
+    @property
+    def max_robots(self) -> int:
+        return max(e.max_robots for e in self.entries)
+
+    @property
+    def max_arena_side_m(self) -> float:
+        return max(e.max_arena_side_m for e in self.entries)
+
+    def sample(self, rng: np.random.Generator) -> ScenarioSpec:
+        """One episode's scene: an entry by weight, then its parameters."""
+        k = int(rng.choice(len(self.entries), p=self.probabilities))
+        return self.entries[k].draw(rng)
+
+
+Source = ScenarioSpec | SceneMix
+
+
+def builtin_mixes() -> list[str]:
+    """Names of the mixes shipped in ``envsim/scenes``."""
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml") if _is_mix_file(p))
+
+
+def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
+    """A fixed scene or a mix from a built-in scenario (``square``, ``circle``, ``random``,
+    with generator ``kwargs``), a family name (``bottleneck``, ... with family parameters as
+    ``kwargs``), a built-in mix name, or a TOML file (a scene, or a mix when it has
+    ``[[scene]]`` entries)."""
+    if isinstance(name_or_path, SceneMix):
+        if kwargs:
+            raise ScenarioError(f"generator options {sorted(kwargs)} do not apply to a mix")
+        return name_or_path
+    if isinstance(name_or_path, ScenarioSpec) or str(name_or_path) in GENERATORS:
+        return build_scenario(name_or_path, **kwargs)
+    name = str(name_or_path)
+    if name in G.FAMILIES:
+        return SceneMix(name, (MixEntry(name, 1.0, name, G.check_params(name, kwargs, name)),))
+    if name in builtin_mixes():
+        name = str(SCENES_DIR / f"{name}.toml")
+    path = Path(name)
+    if name.endswith(".toml") or path.is_file():
+        if _is_mix_file(path):
+            if kwargs:
+                raise ScenarioError(
+                    f"generator options {sorted(kwargs)} do not apply to a mix file ({name})")
+            return load_mix(path)
+        return build_scenario(name, **kwargs)
+    raise ScenarioError(
+        f"unknown scenario {name!r}; allowed: {', '.join(GENERATORS)}, a family "
+        f"({', '.join(f for f in G.FAMILIES if f not in GENERATORS)}), a mix "
+        f"({', '.join(builtin_mixes()) or 'none built in'}) or a path to a .toml file")
+
+
+def _is_mix_file(path: Path) -> bool:
+    try:
+        return "scene" in tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+
+
+def load_mix(path: str | Path) -> SceneMix:
+    """Load a :class:`SceneMix` from TOML (format in the module docstring)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"mix file {str(path)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"mix file {str(path)!r} is not valid TOML: {e}") from None
+    return mix_from_dict(raw, source=str(path), base_dir=path.parent)
+
+
+def mix_from_dict(raw: Mapping[str, Any], source: str = "<dict>",
+                  base_dir: Path | None = None) -> SceneMix:
+    """Build a mix from parsed TOML, naming the offending entry on any error."""
+    extra = set(raw) - {"name", "scene"}
+    if extra:
+        raise ScenarioError(f"{source}: unknown field(s) {sorted(extra)}; allowed: name, scene")
+    scenes = raw.get("scene")
+    if not isinstance(scenes, list):
+        raise ScenarioError(f"{source}: scene must be an array of tables ([[scene]])")
+    return SceneMix(str(raw.get("name", Path(source).stem)),
+                    tuple(entry_from_dict(s, f"{source}: scene[{i}]", base_dir)
+                          for i, s in enumerate(scenes)))
+
+
+def entry_from_dict(s: Any, where: str, base_dir: Path | None = None) -> MixEntry:
+    """One ``[[scene]]`` table: ``generator`` + parameters, ``file``, or an inline scene
+    (``robots`` / ``random`` / ``obstacles`` as in a scene file). ``label`` and ``weight`` are
+    optional; other keys (e.g. a suite's ``group``) must be removed by the caller."""
+    if not isinstance(s, Mapping):
+        raise ScenarioError(f"{where} must be a table")
+    s = dict(s)
+    weight = s.pop("weight", 1.0)
+    if isinstance(weight, bool) or not isinstance(weight, int | float) or not weight > 0:
+        raise ScenarioError(f"{where}: weight = {weight!r}; allowed: a number > 0")
+    label = s.pop("label", None)
+    if "generator" in s:
+        gen = s.pop("generator")
+        if gen not in G.FAMILIES:
+            raise ScenarioError(f"{where}: generator = {gen!r}; allowed: "
+                                f"{', '.join(G.FAMILIES)}")
+        params = G.check_params(gen, s, where)
+        entry = MixEntry(str(label or gen), float(weight), gen, params)
+        try:  # draw once now, so a range no episode can satisfy fails at load time
+            entry.draw(np.random.default_rng(0))
+        except ScenarioError as e:
+            raise ScenarioError(f"{where}: {e}") from None
+        return entry
+    if "file" in s:
+        f = s.pop("file")
+        if s:
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(s)} beside file")
+        p = Path(f) if base_dir is None or Path(f).is_absolute() else base_dir / f
+        spec = load_scenario(p)
+        return MixEntry(str(label or spec.name), float(weight), spec=spec)
+    if s:
+        spec = scenario_from_dict({"name": label or "scene", **s}, source=where)
+        return MixEntry(str(label or spec.name), float(weight), spec=spec)
+    raise ScenarioError(f"{where} needs generator = NAME, file = PATH or an inline scene")
