@@ -82,6 +82,10 @@ class RolloutWorker:
         self.keep_full_history = keep_full_history
         self.last_full_history: tuple[np.ndarray, np.ndarray] | None = None
 
+        # Resolved once (a TOML mix or curriculum is read here, not once per env).
+        self.source = envsim.build_source(scenario, **self.scenario_kwargs)
+        self.curriculum = self.source if isinstance(self.source, envsim.Curriculum) else None
+        self.stage = 0
         self._rebuilds = [0] * n_envs
         self.envs = [self._make_env(e) for e in range(n_envs)]
         self.n_agents = self.envs[0].n_agents
@@ -142,9 +146,21 @@ class RolloutWorker:
         return int(ss.generate_state(1)[0])
 
     def _make_env(self, e: int):
-        return self._envsim.SwarmEnv(
-            self.scenario, config=self.env_config, seed=self._env_seed(e), **self.scenario_kwargs
-        )
+        env = self._envsim.SwarmEnv(self.source, config=self.env_config, seed=self._env_seed(e))
+        if self.curriculum is not None:
+            env.set_source(self.curriculum.stages[self.stage].source)
+        return env
+
+    def set_stage(self, stage: int) -> None:
+        """Move every env to curriculum stage ``stage`` from its next episode on."""
+        if self.curriculum is None:
+            raise ValueError("set_stage() needs a curriculum scenario")
+        n = len(self.curriculum.stages)
+        if isinstance(stage, bool) or not isinstance(stage, int) or not 0 <= stage < n:
+            raise ValueError(f"stage={stage!r}; allowed integers 0..{n - 1}")
+        self.stage = stage
+        for env in self.envs:
+            env.set_source(self.curriculum.stages[stage].source)
 
     def _rebuild(self, e: int) -> None:
         try:
@@ -306,7 +322,7 @@ class RolloutWorker:
         """Counters since construction (agent_steps, episodes, env_errors, timings, ...) and
         the OS process id (a restarted Ray actor has a new one)."""
         return {"actor_id": self.actor_id, "pid": os.getpid(),
-                "policy_version": self.policy_version, **self._stats,
+                "policy_version": self.policy_version, "stage": self.stage, **self._stats,
                 # the part of env_s spent rendering depth (rebuilt envs restart their count)
                 "render_s": float(sum(env.render_s for env in self.envs))}
 

@@ -22,7 +22,16 @@ from envsim.constants import DEPTH_HISTORY  # noqa: E402
 from envsim.depth import CameraConfig, DepthSpec, depth_mm_to_m  # noqa: E402
 from envsim.generators import FAMILIES  # noqa: E402
 from envsim.gl import GLBackendError  # noqa: E402
-from envsim.mix import MixEntry, SceneMix, build_source, builtin_mixes, load_mix  # noqa: E402
+from envsim.mix import (  # noqa: E402
+    Curriculum,
+    MixEntry,
+    SceneMix,
+    Stage,
+    build_source,
+    builtin_mixes,
+    load_curriculum,
+    load_mix,
+)
 from envsim.parallel import SwarmParallelEnv, make_env  # noqa: E402
 from envsim.reward import RewardConfig  # noqa: E402
 from envsim.scenario import (  # noqa: E402
@@ -43,8 +52,9 @@ from envsim.scenario import (  # noqa: E402
 from envsim.swarm import BatchObs, EnvConfig, StepOut, SwarmEnv  # noqa: E402
 
 __all__ = [
-    "DEPTH_HISTORY", "FAMILIES", "BatchObs", "MixEntry", "SceneMix", "build_source",
-    "builtin_mixes", "load_mix", "BoxObstacle", "CameraConfig", "CylinderObstacle", "DepthSpec",
+    "DEPTH_HISTORY", "FAMILIES", "BatchObs", "Curriculum", "MixEntry", "SceneMix", "Stage",
+    "build_source", "builtin_mixes", "load_curriculum", "load_mix", "BoxObstacle",
+    "CameraConfig", "CylinderObstacle", "DepthSpec",
     "EnvConfig", "GLBackendError", "NoiseSpec", "RandomLayout", "RewardConfig", "RobotSpec",
     "ScenarioError", "ScenarioSpec", "StepOut", "SwarmEnv", "SwarmParallelEnv",
     "build_scenario", "circle", "depth_mm_to_m", "dump_scenario", "load_scenario", "make_env",

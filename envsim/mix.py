@@ -114,12 +114,79 @@ class SceneMix:
         return self.entries[k].draw(rng)
 
 
-Source = ScenarioSpec | SceneMix
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage: its scenes, and when training moves on to the next stage."""
+
+    source: ScenarioSpec | SceneMix
+    until_agent_steps: int | None = None
+    until_success: float | None = None
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    """Stages of scene distributions (Long et al. 2018 trained 20 robots in random scenes
+    first, then a richer mix from there). An env built from a curriculum has room for the
+    most robots of any stage and starts in stage 0; the trainer moves every actor's envs to
+    the next stage (:meth:`envsim.SwarmEnv.set_source`) once ``until_agent_steps`` are
+    trained or the success rate reaches ``until_success``. The last stage never ends.
+
+    TOML (``env.scenario = "curriculum.toml"``)::
+
+        name = "two-stage"
+        [[stage]]
+        scenario = "random"          # any scenario name, family, mix or TOML path
+        until_agent_steps = 500000   # or until_success = 0.8
+        [[stage]]
+        scenario = "generalist"
+    """
+
+    name: str
+    stages: tuple[Stage, ...]
+
+    def __post_init__(self) -> None:
+        if not self.stages:
+            raise ScenarioError(f"curriculum {self.name!r} has no [[stage]] entries")
+        for k, st in enumerate(self.stages[:-1]):
+            if st.until_agent_steps is None and st.until_success is None:
+                raise ScenarioError(f"curriculum {self.name!r}: stage[{k}] needs "
+                                    "until_agent_steps or until_success (only the last stage "
+                                    "may run to the end)")
+
+    @property
+    def max_robots(self) -> int:
+        return max(_max_robots(st.source) for st in self.stages)
+
+    @property
+    def max_arena_side_m(self) -> float:
+        return max(_max_arena(st.source) for st in self.stages)
+
+    def ends(self, k: int, agent_steps: int, success: float | None) -> bool:
+        """Whether stage ``k`` is over after ``agent_steps`` with this success rate."""
+        if k >= len(self.stages) - 1:
+            return False
+        st = self.stages[k]
+        if st.until_agent_steps is not None and agent_steps >= st.until_agent_steps:
+            return True
+        return st.until_success is not None and success is not None and \
+            success >= st.until_success
+
+
+def _max_robots(src: ScenarioSpec | SceneMix) -> int:
+    return src.max_robots if isinstance(src, SceneMix) else src.n_robots
+
+
+def _max_arena(src: ScenarioSpec | SceneMix) -> float:
+    return src.max_arena_side_m if isinstance(src, SceneMix) else src.arena_side_m
+
+
+Source = ScenarioSpec | SceneMix | Curriculum
 
 
 def builtin_mixes() -> list[str]:
-    """Names of the mixes shipped in ``envsim/scenes``."""
-    return sorted(p.stem for p in SCENES_DIR.glob("*.toml") if _is_mix_file(p))
+    """Names of the mixes and curricula shipped in ``envsim/scenes``."""
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml") if _file_kind(p) != "scene")
 
 
 def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
@@ -127,7 +194,7 @@ def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
     with generator ``kwargs``), a family name (``bottleneck``, ... with family parameters as
     ``kwargs``), a built-in mix name, or a TOML file (a scene, or a mix when it has
     ``[[scene]]`` entries)."""
-    if isinstance(name_or_path, SceneMix):
+    if isinstance(name_or_path, SceneMix | Curriculum):
         if kwargs:
             raise ScenarioError(f"generator options {sorted(kwargs)} do not apply to a mix")
         return name_or_path
@@ -140,11 +207,14 @@ def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
         name = str(SCENES_DIR / f"{name}.toml")
     path = Path(name)
     if name.endswith(".toml") or path.is_file():
-        if _is_mix_file(path):
-            if kwargs:
-                raise ScenarioError(
-                    f"generator options {sorted(kwargs)} do not apply to a mix file ({name})")
+        kind = _file_kind(path)
+        if kind != "scene" and kwargs:
+            raise ScenarioError(
+                f"generator options {sorted(kwargs)} do not apply to a {kind} file ({name})")
+        if kind == "mix":
             return load_mix(path)
+        if kind == "curriculum":
+            return load_curriculum(path)
         return build_scenario(name, **kwargs)
     raise ScenarioError(
         f"unknown scenario {name!r}; allowed: {', '.join(GENERATORS)}, a family "
@@ -152,11 +222,65 @@ def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
         f"({', '.join(builtin_mixes()) or 'none built in'}) or a path to a .toml file")
 
 
-def _is_mix_file(path: Path) -> bool:
+def _file_kind(path: Path) -> str:
+    """``mix`` ([[scene]] tables), ``curriculum`` ([[stage]] tables) or ``scene``."""
     try:
-        return "scene" in tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False
+        return "scene"  # load_scenario reports the error
+    return "mix" if "scene" in raw else "curriculum" if "stage" in raw else "scene"
+
+
+def _is_mix_file(path: Path) -> bool:
+    return _file_kind(path) == "mix"
+
+
+def load_curriculum(path: str | Path) -> Curriculum:
+    """Load a :class:`Curriculum` from TOML (format in its docstring); each stage's
+    ``scenario`` is resolved by :func:`build_source`, relative paths against this file."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"curriculum file {str(path)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"curriculum file {str(path)!r} is not valid TOML: {e}") from None
+    extra = set(raw) - {"name", "stage"}
+    if extra or not isinstance(raw.get("stage"), list):
+        raise ScenarioError(f"{path}: a curriculum has name and [[stage]] tables; got "
+                            f"{sorted(raw)}")
+    stages = []
+    for k, st in enumerate(raw["stage"]):
+        where = f"{path}: stage[{k}]"
+        if not isinstance(st, Mapping) or "scenario" not in st:
+            raise ScenarioError(f"{where} needs scenario = NAME_OR_PATH")
+        bad = set(st) - {"scenario", "until_agent_steps", "until_success", "label"}
+        if bad:
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(bad)}; allowed: scenario, "
+                                "until_agent_steps, until_success, label")
+        steps, succ = st.get("until_agent_steps"), st.get("until_success")
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)
+                                  or steps < 1):
+            raise ScenarioError(f"{where}: until_agent_steps = {steps!r}; allowed: an integer "
+                                ">= 1")
+        if succ is not None and (isinstance(succ, bool) or not isinstance(succ, int | float)
+                                 or not 0 < succ <= 1):
+            raise ScenarioError(f"{where}: until_success = {succ!r}; allowed: 0 < x <= 1")
+        name = str(st["scenario"])
+        local = path.parent / name
+        target = str(local) if name.endswith(".toml") and local.is_file() else name
+        try:
+            src = build_source(target)
+        except ScenarioError as e:
+            raise ScenarioError(f"{where}: {e}") from None
+        if isinstance(src, Curriculum):
+            raise ScenarioError(f"{where}: a stage cannot be a curriculum")
+        stages.append(Stage(src, steps, None if succ is None else float(succ),
+                            str(st.get("label", name))))
+    try:
+        return Curriculum(str(raw.get("name", path.stem)), tuple(stages))
+    except ScenarioError as e:
+        raise ScenarioError(f"{path}: {e}") from None
 
 
 def load_mix(path: str | Path) -> SceneMix:

@@ -23,7 +23,7 @@ import numpy as np
 from envsim import constants as C
 from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
-from envsim.mix import SceneMix, Source, build_source
+from envsim.mix import Curriculum, SceneMix, build_source
 from envsim.reward import TERMS, RewardConfig, reward_terms
 from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
@@ -137,10 +137,14 @@ class SwarmEnv:
         **overrides: Any,
     ):
         self.config, scenario_kwargs = split_overrides({**overrides, "config": config})
-        self.source: Source = build_source(scenario, **scenario_kwargs)
-        mix = isinstance(self.source, SceneMix)
+        source = build_source(scenario, **scenario_kwargs)
         # A mix may give each episode another robot count: the model has room for the most.
-        self.n_agents = self.source.max_robots if mix else self.source.n_robots
+        # A curriculum starts in its first stage, with room for the most robots of any stage.
+        self.n_agents = source.n_robots if isinstance(source, ScenarioSpec) else \
+            source.max_robots
+        self.source: ScenarioSpec | SceneMix = (
+            source.stages[0].source if isinstance(source, Curriculum) else source)
+        mix = isinstance(self.source, SceneMix)
         self.agents = [agent_name(i) for i in range(self.n_agents)]
         cam = self.config.camera
         self.depth_spec: DepthSpec = cam.spec
@@ -191,6 +195,15 @@ class SwarmEnv:
         self._cam_pose0 = (m.cam_pos[self._cam_ids].copy(), m.cam_quat[self._cam_ids].copy())
         self._goal_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{a}/goal") for a in self.agents]
 
+    def set_source(self, source: ScenarioSpec | SceneMix) -> None:
+        """Draw the next episodes from ``source`` (a curriculum's next stage); it takes effect
+        at the next :meth:`reset` and must fit the model's ``n_agents`` robots."""
+        n = source.n_robots if isinstance(source, ScenarioSpec) else source.max_robots
+        if n > self.n_agents:
+            raise ValueError(f"source {getattr(source, 'name', source)!r} needs {n} robots; "
+                             f"this env has room for {self.n_agents}")
+        self.source = source
+
     def _use(self, spec: ScenarioSpec) -> None:
         """Make ``spec`` the current scene, rebuilding the model when its arena or obstacles
         differ from the model's (robot starts and goals need no rebuild)."""
@@ -218,8 +231,8 @@ class SwarmEnv:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._sensor.reseed(seed)
-        if isinstance(self.source, SceneMix):
-            self._use(self.source.sample(self._rng))
+        self._use(self.source.sample(self._rng) if isinstance(self.source, SceneMix)
+                  else self.source)
         starts, goals = self.spec.sample(self._rng)
         k = self.n_robots = len(starts)
         self._pose[:] = 0.0

@@ -4,6 +4,7 @@ Both collectors have the same small interface, so the training loop does not kno
 drives:
 
 - ``publish(weights, version)``: the weights the next collect calls act with;
+- ``publish_stage(k)``: the curriculum stage the next collect calls run in;
 - ``submit(i)``: queue one ``collect_bytes`` call on actor ``i`` (preceded by
   ``set_weights`` when that actor has not got the published version yet);
 - ``wait() -> Result``: the next finished call (bytes, or the error it ended with);
@@ -57,14 +58,21 @@ class SerialCollector:
         self.sent = -1
         self.pending: list[int] = []
         self.max_inflight = 0
+        self.stage = 0
 
     def publish(self, weights: dict, version: int) -> None:
         self.weights, self.version = weights, version
+
+    def publish_stage(self, stage: int) -> None:
+        """Curriculum stage of the next collect calls."""
+        self.stage = stage
 
     def submit(self, i: int) -> None:
         if self.sent != self.version:
             self.worker.set_weights(self.weights, self.version)
             self.sent = self.version
+        if self.worker.curriculum is not None and self.worker.stage != self.stage:
+            self.worker.set_stage(self.stage)
         self.pending.append(i)
         self.max_inflight = max(self.max_inflight, len(self.pending))
 
@@ -133,6 +141,8 @@ class RayCollector:
         self.recovery_timeout_s = recovery_timeout_s
         self.restarts = [0] * n
         self.sent: list[int | None] = [None] * n
+        self.stage = 0  # curriculum stage; actors start in 0 (so does a restarted one)
+        self.sent_stage = [0] * n
         self.weights_ref: Any = None
         self.version = -1
         self.pending: dict[Any, int] = {}  # collect call -> actor
@@ -151,6 +161,10 @@ class RayCollector:
         self.weights_ref = self.ray.put(weights)  # once per version; actors get a reference
         self.version = version
 
+    def publish_stage(self, stage: int) -> None:
+        """Curriculum stage of the next collect calls (sent before each actor's next call)."""
+        self.stage = stage
+
     def submit(self, i: int) -> None:
         if i in self.recovering:
             self.deferred[i] = self.deferred.get(i, 0) + 1
@@ -159,6 +173,9 @@ class RayCollector:
             # Ordered before the collect: calls from one caller run in submission order.
             self.actors[i].set_weights.remote(self.weights_ref, self.version)
             self.sent[i] = self.version
+        if self.sent_stage[i] != self.stage:
+            self.actors[i].set_stage.remote(self.stage)
+            self.sent_stage[i] = self.stage
         self.pending[self.actors[i].collect_bytes.remote()] = i
         self.inflight[i] += 1
         self.max_inflight[i] = max(self.max_inflight[i], self.inflight[i])
@@ -167,6 +184,7 @@ class RayCollector:
         """Actor ``i``'s process was replaced without a failed call: count it, resend weights."""
         self.restarts[i] += 1
         self.sent[i] = None
+        self.sent_stage[i] = 0
 
     def _probe(self, i: int) -> None:
         self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i
@@ -218,6 +236,7 @@ class RayCollector:
                 # The process is gone; Ray restarts it. Count it once, send weights again.
                 self.restarts[i] += 1
                 self.sent[i] = None
+                self.sent_stage[i] = 0  # a new process starts in stage 0
                 self.recovering[i] = time.monotonic()
                 self._probe(i)
                 return Result(i, DIED, error=e, wait_s=time.perf_counter() - t0)

@@ -189,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    import envsim
     from learner.collect import RayCollector, SerialCollector
     from learner.display import Display
     from learner.learner import Learner
@@ -220,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     done_steps = int(state["learner"]["agent_steps"]) if state is not None else 0
     display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
     arena = getattr(spec, "max_arena_side_m", None) or spec.arena_side_m
-    trainer = Trainer(cfg, run, learner, collector, arena, display)
+    curriculum = spec if isinstance(spec, envsim.Curriculum) else None
+    trainer = Trainer(cfg, run, learner, collector, arena, display, curriculum=curriculum)
     # SIGTERM (a scheduler, `kill`) and Ctrl-C stop cleanly at the next update boundary.
     signal.signal(signal.SIGTERM, trainer.request_stop)
     signal.signal(signal.SIGINT, trainer.request_stop)

@@ -53,7 +53,7 @@ class Trainer:
     """
 
     def __init__(self, cfg: C.TrainConfig, run: RunDir, learner: Learner, collector: Any,
-                 arena_side_m: float, display: Display):
+                 arena_side_m: float, display: Display, curriculum: Any = None):
         self.cfg, self.run, self.learner, self.collector = cfg, run, learner, collector
         self.arena_side_m = arena_side_m
         self.display = display
@@ -68,6 +68,9 @@ class Trainer:
         self._times = dict.fromkeys(("wait_s", "decode_s", "update_s", "publish_s"), 0.0)
         self._last_ckpt = -1
         self.stop_requested = False
+        self.curriculum = curriculum  # an envsim.Curriculum, or None
+        self.stage = 0
+        self._last_eval_success: float | None = None
 
     # ------------------------------------------------------------------ state
 
@@ -79,7 +82,8 @@ class Trainer:
             "learner": self.learner.state_dict(),
             "trainer": {"counters": dict(self.counters), "wall_s": self._wall_now(),
                         "episodes": self.episodes.state_dict(),
-                        "restarts_per_actor": list(getattr(self.collector, "restarts", [0]))},
+                        "restarts_per_actor": list(getattr(self.collector, "restarts", [0])),
+                        "stage": self.stage},
             "config_toml": C.dumps(self.cfg),
         }
 
@@ -91,6 +95,8 @@ class Trainer:
         self._wall_base = float(tr["wall_s"])
         self.episodes.load_state_dict(tr["episodes"])
         self._last_ckpt = self.counters["update"]
+        self.stage = int(tr.get("stage", 0))
+        self.collector.publish_stage(self.stage)
 
     def _wall_now(self) -> float:
         return self._wall_base + time.perf_counter() - self._t0
@@ -242,11 +248,28 @@ class Trainer:
             **m,
             **{f"time/{k}": v for k, v in self._times.items()},
         }
+        if self.curriculum is not None:
+            self._advance_stage(row)
         self._t_last = now
         self.run.log(row)
         self.display.update(row)
         if c["update"] % self.cfg.run.checkpoint_every == 0:
             self.checkpoint()
+
+    def _advance_stage(self, row: dict[str, Any]) -> None:
+        """Move to the next curriculum stage when this one's condition holds; the success
+        rate is the latest validation's when validation runs, else the training rolling
+        rate."""
+        success = row.get("eval/success_rate", self._last_eval_success)
+        if success is None:
+            success = row.get("success_rate")
+        if self.curriculum.ends(self.stage, self.learner.agent_steps, success):
+            self.stage += 1
+            self.collector.publish_stage(self.stage)
+            label = self.curriculum.stages[self.stage].label
+            self.display.message(f"[curriculum] stage {self.stage} ({label}) from update "
+                                 f"{self.counters['update']}")
+        row["curriculum/stage"] = self.stage
 
     # ------------------------------------------------------------------ end
 

@@ -1,0 +1,94 @@
+"""Curriculum: stages of scene distributions, their TOML, and a real run that moves on."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import envsim
+from actors import RolloutWorker
+from envsim.mix import Curriculum, Stage, load_curriculum
+from tests.test_main_smoke import cli
+
+
+def two_stages(tmp_path, until: str = "until_agent_steps = 40") -> str:
+    p = tmp_path / "cur.toml"
+    p.write_text(f'name = "two"\n[[stage]]\nscenario = "swap"\n{until}\n'
+                 '[[stage]]\nscenario = "crossing"\n')
+    return str(p)
+
+
+def test_stage_conditions():
+    a, b = envsim.build_source("swap"), envsim.build_source("crossing")
+    cur = Curriculum("c", (Stage(a, until_agent_steps=100), Stage(a, until_success=0.8),
+                           Stage(b)))
+    assert cur.max_robots == 8  # crossing: up to 2 x 4
+    assert not cur.ends(0, 99, 1.0) and cur.ends(0, 100, 0.0)
+    assert not cur.ends(1, 10**9, 0.79) and cur.ends(1, 0, 0.8)
+    assert not cur.ends(1, 0, None)
+    assert not cur.ends(2, 10**9, 1.0)  # the last stage never ends
+    with pytest.raises(envsim.ScenarioError, match="until_agent_steps or until_success"):
+        Curriculum("c", (Stage(a), Stage(b)))
+
+
+def test_curriculum_toml_and_errors(tmp_path):
+    cur = envsim.build_source(two_stages(tmp_path))
+    assert isinstance(cur, Curriculum) and len(cur.stages) == 2
+    assert cur.stages[0].until_agent_steps == 40 and cur.stages[1].label == "crossing"
+    for body, needle in {
+        '[[stage]]\nscenario = "spiral"\nuntil_agent_steps = 5\n[[stage]]\nscenario = "swap"':
+            "spiral",
+        '[[stage]]\nscenario = "swap"\nuntil_agent_steps = 0\n[[stage]]\nscenario = "swap"':
+            "until_agent_steps = 0",
+        '[[stage]]\nscenario = "swap"\nuntil_success = 2\n[[stage]]\nscenario = "swap"':
+            "until_success = 2",
+        '[[stage]]\nscenario = "swap"\nspeed = 1': "unknown field",
+        '[[stage]]\nuntil_agent_steps = 5': "needs scenario",
+    }.items():
+        p = tmp_path / "bad.toml"
+        p.write_text(body + "\n")
+        with pytest.raises(envsim.ScenarioError, match=needle):
+            load_curriculum(p)
+
+
+def test_worker_moves_to_the_next_stage_at_its_next_episodes(tmp_path):
+    cur = envsim.build_source(two_stages(tmp_path))
+    w = RolloutWorker(0, envsim.EnvConfig(max_steps=3), cur, n_envs=2, fragment_steps=4,
+                      seed=0)
+    try:
+        assert w.n_agents == 8  # room for the crossing stage from the start
+        w.collect()
+        assert {env.spec.name for env in w.envs} == {"swap"}
+        w.set_stage(1)
+        w.collect()
+        assert {env.spec.name for env in w.envs} == {"crossing"}
+        assert w.stats()["stage"] == 1
+        with pytest.raises(ValueError, match="stage=2"):
+            w.set_stage(2)
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_training_run_moves_through_the_stages_and_resumes_in_its_stage(tmp_path):
+    run_dir = tmp_path / "run"
+    args = ("--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "8",
+            "--update-agent-steps", "16", "--run-dir", str(run_dir), "--checkpoint-every", "1",
+            "--set", f"env.scenario={two_stages(tmp_path)!r}".replace("'", '"'),
+            "--set", "env.max_steps=6")
+    out = cli(*args, "--total-steps", "120")
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    stages = [r["curriculum/stage"] for r in rows]
+    assert stages[0] == 0 and stages[-1] == 1 and stages == sorted(stages)
+    first_1 = stages.index(1)
+    assert rows[first_1]["agent_steps"] >= 40 > rows[first_1 - 1]["agent_steps"]
+    actors = json.loads((run_dir / "actors.json").read_text())
+    assert actors["actors"][0]["stats"]["stage"] == 1
+    out = cli("--resume", "--run-dir", str(run_dir), "--total-steps", "160")
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["agent_steps"] >= 160 and rows[-1]["curriculum/stage"] == 1
+    assert np.all(np.diff([r["update"] for r in rows]) == 1)
