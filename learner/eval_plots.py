@@ -1,6 +1,7 @@
 """Figures of an evaluation: trajectories of a few episodes and GIFs of the top view beside
-robot_0's depth. ``recs`` are :mod:`learner.evaluate`'s episode records (``path``, ``starts``,
-``goals``, ``outcome``, ``frames``, ``index``, ``stride``, ``dt``)."""
+robot_0's depth. ``recs`` are :mod:`learner.evaluate`'s episode records (``spec``, ``path``,
+``starts``, ``goals``, ``outcome``, ``frames``, ``index``, ``stride``, ``dt``); each episode is
+drawn in its own scene (``rec.spec``: a mix gives every episode another)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,7 @@ from envsim import constants as EC
 SUCCESS, COLLISION, TIMEOUT = 0, 1, 2  # the outcome codes of learner.evaluate
 
 
-def write_plots(out: Path, recs: list, spec: envsim.ScenarioSpec,
-                cfg: envsim.EnvConfig) -> list[str]:
+def write_plots(out: Path, recs: list, cfg: envsim.EnvConfig) -> list[str]:
     """``trajectories.png`` and one GIF per recorded episode; returns the paths written."""
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle, Polygon
@@ -26,9 +26,10 @@ def write_plots(out: Path, recs: list, spec: envsim.ScenarioSpec,
     traced = [r for r in recs if r.path is not None]
     if traced:
         fig = Figure(figsize=(max(4.4, 3.2 * len(traced)), 3.5))
-        half = spec.arena_side_m / 2
         colors = {SUCCESS: "tab:green", COLLISION: "tab:red", TIMEOUT: "tab:gray"}
         for j, rec in enumerate(traced):
+            spec = rec.spec
+            half = spec.arena_side_m / 2
             ax = fig.add_subplot(1, len(traced), j + 1)
             ax.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-")
             for ob in spec.obstacles:

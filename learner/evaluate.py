@@ -22,7 +22,19 @@ Other numbers:
   clipped at 0 = touching) between any two robots still in the arena, over all episodes;
   ``mean_min_separation_m`` averages each episode's minimum;
 - ``per_robot``: the three rates per robot index; ``per_episode``: each episode's reset seed,
-  length, outcomes and minimum separation; ``wall_s``: the evaluation's wall time.
+  scene, robot count, length, outcomes and minimum separation; ``wall_s``: the evaluation's
+  wall time.
+
+The scenario may be a fixed scene or a mix (``envsim.build_source``: a family such as
+``bottleneck``, the ``generalist`` mix, a mix TOML), which draws every episode's scene from
+the episode's seed. An env built from a mix has room for the most robots any of its scenes
+places; only the robots placed in an episode count: ``robot_episodes`` is the sum over
+episodes of their robot counts, ``n_robots`` the largest (a mix adds ``n_robots_range`` and
+``scene_counts``, episodes per drawn scene), and ``per_robot[i]["episodes"]`` counts the
+episodes robot ``i`` took part in.
+
+``--suite`` scores every scene of a named suite instead (``learner/suites/*.toml``; the format
+and the aggregates are in :mod:`learner.suite`): one row per scene, one per group, one overall.
 
 A checkpoint brings its own settings: the camera and reward (its goal radius decides success)
 come from the config saved in it, and the policy's ``learn_std`` / ``init_log_std`` from its
@@ -38,6 +50,9 @@ Examples::
     python -m learner.evaluate --policy runs/exp1 --scenario circle --n-robots 8 --envs 4
     python -m learner.evaluate --policy orca --scenario square --json orca.json
     python -m learner.evaluate --policy straight --no-jitter --episodes 5 --plot-dir plots/
+    python -m learner.evaluate --policy orca --scenario bottleneck --episodes 20
+    python -m learner.evaluate --policy policies/default.pt --suite standard --json std.json
+    python -m learner.evaluate --policy runs/exp1 --suite validation --split validation
 """
 
 from __future__ import annotations
@@ -159,16 +174,24 @@ def resolve_policy(policy: Any) -> Policy:
 
 
 def resolve_scenario(scenario: Any, n_robots: int | None = None, jitter: bool | None = None,
-                     base_kwargs: dict[str, Any] | None = None) -> envsim.ScenarioSpec:
-    """A built-in name (jitter on by default for square and circle), a TOML path or a spec.
+                     base_kwargs: dict[str, Any] | None = None
+                     ) -> envsim.ScenarioSpec | envsim.SceneMix:
+    """What the evaluation envs draw their scenes from (see ``envsim.build_source``).
+
+    - a built-in scenario ``square`` | ``circle`` | ``random`` (jitter on by default for square
+      and circle; ``n_robots`` for circle and random);
+    - a scene family (``swap``, ``bottleneck``, ``corridor``, ``crossing``: drawn anew every
+      episode with the family's default parameter ranges) or a built-in mix (``generalist``);
+    - a TOML path (a fixed scene, or a mix when it has ``[[scene]]`` entries);
+    - a ready :class:`envsim.ScenarioSpec` or :class:`envsim.SceneMix`.
 
     ``base_kwargs`` are the generator options a checkpoint was trained with; ``n_robots`` and
-    ``jitter`` override them.
+    ``jitter`` override them (built-in scenarios only).
     """
-    if isinstance(scenario, envsim.ScenarioSpec):
+    if isinstance(scenario, envsim.ScenarioSpec | envsim.SceneMix):
         if n_robots is not None or jitter is not None:
             raise EvaluationError("--n-robots / --jitter need a built-in scenario name, not a "
-                                  "ready ScenarioSpec")
+                                  f"ready {type(scenario).__name__}")
         return scenario
     name = str(scenario)
     if name in BUILTIN_SCENARIOS:
@@ -184,26 +207,46 @@ def resolve_scenario(scenario: Any, n_robots: int | None = None, jitter: bool | 
             raise EvaluationError("--jitter / --no-jitter do not apply to 'random' (a fresh "
                                   "layout every episode); allowed with: square | circle")
         return envsim.build_scenario(name, **kwargs)
+    families = [f for f in envsim.FAMILIES if f not in BUILTIN_SCENARIOS]
+    mixes = envsim.builtin_mixes()
+    if name in families or name in mixes:
+        if n_robots is not None or jitter is not None:
+            raise EvaluationError(f"--n-robots / --jitter do not apply to {name!r} (its robot "
+                                  "counts and noise are drawn every episode); allowed with: "
+                                  "square | circle | random")
+        kwargs = dict(base_kwargs or {}) if name in families else {}
+        return envsim.build_source(name, **kwargs)
     if n_robots is not None or jitter is not None:
         raise EvaluationError(f"--n-robots / --jitter do not apply to the TOML scene {name!r}: "
                               "the file sets its robots and [noise]")
     if not Path(name).is_file():
-        raise EvaluationError(f"--scenario {name!r} is neither a built-in scenario "
-                              f"({' | '.join(BUILTIN_SCENARIOS)}) nor an existing TOML file")
-    return envsim.build_scenario(name)
+        raise EvaluationError(
+            f"--scenario {name!r} is neither a built-in scenario "
+            f"({' | '.join(BUILTIN_SCENARIOS)}), a scene family ({' | '.join(families)}), a "
+            f"mix ({' | '.join(mixes) or 'none built in'}) nor an existing TOML file")
+    return envsim.build_source(name)
 
 
 # --------------------------------------------------------------------------- one episode
 
 
 class _Episode:
-    """The books of one episode in one env: outcomes, arrival steps, speeds, gaps, paths."""
+    """The books of one episode in one env: outcomes, arrival steps, speeds, gaps, paths.
+
+    Only the robots of this episode are booked: with a mix an env has room for more robots
+    than an episode may place (``env.n_agents`` vs ``env.n_robots``); the robots alive at reset
+    are the first ``env.n_robots`` and every array here has that length.
+    """
 
     def __init__(self, index: int, env: envsim.SwarmEnv, trace: bool, gif: bool):
-        n = env.n_agents
+        n = self.n = int(env.alive.sum())
+        if not env.alive[:n].all():
+            raise RuntimeError("internal error: the robots alive at reset are not the first "
+                               f"{n} of the env")
         self.index, self.dt = index, env.dt
-        pose = env.poses()
-        self.starts, self.goals = pose[:, :2].copy(), env.goals.copy()
+        self.spec: envsim.ScenarioSpec = env.spec  # this episode's scene (drawn from a mix)
+        pose = env.poses()[:n]
+        self.starts, self.goals = pose[:, :2].copy(), env.goals[:n].copy()
         self.outcome = np.full(n, -1, dtype=np.int64)
         self.end_step = np.zeros(n, dtype=np.int64)
         self.speed_sum = np.zeros(n)
@@ -214,15 +257,18 @@ class _Episode:
         self.stride = 2  # GIF frame every `stride` steps; doubles when the frame cap is hit
 
     def observe(self, env: envsim.SwarmEnv, out: envsim.StepOut, actions: np.ndarray) -> None:
-        a = out.active
-        lin = np.clip(np.nan_to_num(actions[:, 0]), EC.LINEAR_VEL_MIN, EC.LINEAR_VEL_MAX)
+        n = self.n
+        a = out.active[:n]
+        if out.active[n:].any():
+            raise RuntimeError("internal error: a robot that was not in the episode acted")
+        lin = np.clip(np.nan_to_num(actions[:n, 0]), EC.LINEAR_VEL_MIN, EC.LINEAR_VEL_MAX)
         self.speed_sum[a] += lin[a]
         self.active_steps += a
-        for code, mask in ((SUCCESS, out.reached_goal), (COLLISION, out.collided),
-                           (TIMEOUT, out.truncated)):
+        for code, mask in ((SUCCESS, out.reached_goal[:n]), (COLLISION, out.collided[:n]),
+                           (TIMEOUT, out.truncated[:n])):
             self.outcome[mask & (self.outcome < 0)] = code
-        self.end_step[out.terminated | out.truncated] = env.step_count
-        pose = env.poses()[:, :2]  # robots that just left still hold their final pose
+        self.end_step[(out.terminated | out.truncated)[:n]] = env.step_count
+        pose = env.poses()[:n, :2]  # robots that just left still hold their final pose
         self.min_gap = min(self.min_gap, _min_gap(pose[a]))
         if self.path is not None:
             self.path.append(np.where(a[:, None], pose, np.nan))
@@ -261,9 +307,10 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
     Args:
         policy: see :func:`resolve_policy` (a checkpoint brings its camera, reward and policy
             settings; for a bare ``PolicyNet`` or a controller they come from ``env_config``).
-        scenario: see :func:`resolve_scenario`; None = the checkpoint's training scenario, or
-            ``square`` for anything else.
-        episodes: how many episodes (each counts every robot once).
+        scenario: see :func:`resolve_scenario` (a fixed scene or a mix, which draws each
+            episode's scene from the episode's seed); None = the checkpoint's training
+            scenario, or ``square`` for anything else.
+        episodes: how many episodes (each counts every robot that was in it once).
         n_robots, jitter: scenario generator options (circle/random, square/circle).
         max_steps: truncation; a robot still driving then times out.
         seed: seeds the episodes (episode ``i`` from ``(seed, i)``) and the action noise.
@@ -289,19 +336,19 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
         base_kwargs = dict(tc.env.scenario_kwargs) if tc is not None else None
     else:
         base_kwargs = None
-    spec = resolve_scenario(scenario, n_robots, jitter, base_kwargs)
+    source = resolve_scenario(scenario, n_robots, jitter, base_kwargs)
     cfg = _env_config(tc, int(max_steps), env_config)
     envs = min(int(envs), int(episodes))
-    pool = [envsim.SwarmEnv(spec, cfg, seed=seed + k) for k in range(envs)]
+    pool = [envsim.SwarmEnv(source, cfg, seed=seed + k) for k in range(envs)]
     try:
         if pol.net is not None:
             _check_net(pol.net, pool[0].depth_spec)
         records = _run(pol, pool, int(episodes), seed, deterministic, plot_episodes if plot_dir
                        else 0, gif_episodes if plot_dir else 0, progress)
-        report = _report(pol, spec, cfg, records, seed, deterministic, envs,
+        report = _report(pol, source, cfg, records, seed, deterministic, envs,
                          time.perf_counter() - t0)
         if plot_dir is not None:
-            report["plots"] = write_plots(Path(plot_dir), records, spec, cfg)
+            report["plots"] = write_plots(Path(plot_dir), records, cfg)
     finally:
         for env in pool:
             env.close()
@@ -390,34 +437,43 @@ def _mean(x: Any) -> float | None:
     return float(x.mean()) if x.size else None
 
 
-def _report(pol: Policy, spec: envsim.ScenarioSpec, cfg: envsim.EnvConfig,
-            recs: list[_Episode], seed: int, deterministic: bool, envs: int,
-            wall_s: float) -> dict[str, Any]:
-    outcome = np.stack([r.outcome for r in recs])  # (episodes, n)
-    if (outcome < 0).any():  # every robot leaves an episode exactly once
+def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
+            cfg: envsim.EnvConfig, recs: list[_Episode], seed: int, deterministic: bool,
+            envs: int, wall_s: float) -> dict[str, Any]:
+    """The report; every count is over robot-episodes, i.e. the robots that were in each
+    episode (a mix may place fewer robots than its envs have room for)."""
+    if any((r.outcome < 0).any() for r in recs):  # every robot leaves an episode exactly once
         raise RuntimeError("internal error: a robot-episode ended without an outcome")
-    end_s = np.stack([r.end_step for r in recs]) * cfg.dt_s
-    straight_s = np.stack([np.hypot(*(r.goals - r.starts).T) for r in recs]) / EC.LINEAR_VEL_MAX
+    outcome = np.concatenate([r.outcome for r in recs])  # one per robot-episode
+    end_s = np.concatenate([r.end_step for r in recs]) * cfg.dt_s
+    straight_s = np.concatenate([np.hypot(*(r.goals - r.starts).T)
+                                 for r in recs]) / EC.LINEAR_VEL_MAX
     ok = outcome == SUCCESS
     steps = sum(int(r.active_steps.sum()) for r in recs)
     gaps = [r.min_gap for r in recs if np.isfinite(r.min_gap)]
     rates = {f"{o}_rate": float((outcome == c).mean()) for c, o in enumerate(OUTCOMES)}
-    per_robot = [{"robot": i, "episodes": len(recs),
-                  **{f"{o}_rate": float((outcome[:, i] == c).mean())
-                     for c, o in enumerate(OUTCOMES)}}
-                 for i in range(outcome.shape[1])]
-    return {
+    n_max = max(r.n for r in recs)
+    per_robot = []
+    for i in range(n_max):  # robot i took part in the episodes that placed more than i robots
+        oi = np.array([r.outcome[i] for r in recs if r.n > i])
+        per_robot.append({"robot": i, "episodes": int(oi.size),
+                          **{f"{o}_rate": float((oi == c).mean())
+                             for c, o in enumerate(OUTCOMES)}})
+    mix = isinstance(source, envsim.SceneMix)
+    noises = [asdict(r.spec.noise) for r in recs]
+    report = {
         "policy": pol.name,
         "policy_kind": "controller" if pol.controller is not None else "network",
         "checkpoint_update": pol.update,
-        "scenario": spec.name,
-        "n_robots": int(outcome.shape[1]),
-        "noise": asdict(spec.noise),
+        "scenario": source.name,
+        "source": "mix" if mix else "scene",
+        "n_robots": n_max,
+        "noise": noises[0] if all(x == noises[0] for x in noises) else None,
         "episodes": len(recs),
         "robot_episodes": int(outcome.size),
         **rates,
         "counts": {o: int((outcome == c).sum()) for c, o in enumerate(OUTCOMES)},
-        "all_success_rate": float(ok.all(axis=1).mean()),
+        "all_success_rate": float(np.mean([(r.outcome == SUCCESS).all() for r in recs])),
         "extra_time_s": _mean((end_s - straight_s)[ok]),
         "arrival_time_s": _mean(end_s[ok]),
         "mean_speed": sum(float(r.speed_sum.sum()) for r in recs) / steps if steps else 0.0,
@@ -425,6 +481,7 @@ def _report(pol: Policy, spec: envsim.ScenarioSpec, cfg: envsim.EnvConfig,
         "mean_min_separation_m": _mean(gaps),
         "per_robot": per_robot,
         "per_episode": [{"episode": r.index, "seed": episode_seed(seed, r.index),
+                         "scene": r.spec.name, "n_robots": r.n,
                          "steps": int(r.end_step.max()),
                          "outcomes": [OUTCOMES[int(c)] for c in r.outcome],
                          "min_separation_m": r.min_gap if np.isfinite(r.min_gap) else None}
@@ -435,6 +492,12 @@ def _report(pol: Policy, spec: envsim.ScenarioSpec, cfg: envsim.EnvConfig,
                      "envs": envs, "collision_ends": cfg.collision_ends, "dt_s": cfg.dt_s},
         "env": {"camera": asdict(cfg.camera), "reward": asdict(cfg.reward)},
     }
+    if mix:
+        counts = [r.n for r in recs]
+        report["n_robots_range"] = [min(counts), max(counts)]
+        report["scene_counts"] = {name: sum(r.spec.name == name for r in recs)
+                            for name in dict.fromkeys(r.spec.name for r in recs)}
+    return report
 
 
 def print_report(r: dict[str, Any], console: Any = None) -> None:
@@ -447,8 +510,13 @@ def print_report(r: dict[str, Any], console: Any = None) -> None:
     def f(v: Any, spec: str = ".3f") -> str:
         return "-" if v is None else format(v, spec)
 
-    noise = "jittered" if any(r["noise"].values()) else "no noise"
-    t = Table(title=f"{r['policy']} on {r['scenario']} ({r['n_robots']} robots, {noise})")
+    if r["noise"] is None:
+        noise = "noise varies by scene"
+    else:
+        noise = "jittered" if any(r["noise"].values()) else "no noise"
+    lo, hi = r.get("n_robots_range") or (r["n_robots"], r["n_robots"])
+    robots = f"{lo}-{hi} robots" if lo != hi else f"{hi} robots"
+    t = Table(title=f"{r['policy']} on {r['scenario']} ({robots}, {noise})")
     t.add_column("metric")
     t.add_column("value", justify="right")
     for label, v in (
@@ -479,24 +547,35 @@ def print_report(r: dict[str, Any], console: Any = None) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m learner.evaluate",
-        description="Score a checkpoint or a baseline controller on a scenario: success, "
-                    "collision and timeout rates per robot-episode (collision_ends='agent'), "
-                    "extra time over the straight line, mean speed, robot separation.",
+        description="Score a checkpoint or a baseline controller on a scenario, or on every "
+                    "scene of a named suite (--suite): success, collision and timeout rates "
+                    "per robot-episode (collision_ends='agent'), extra time over the straight "
+                    "line, mean speed, robot separation.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:" + __doc__.split("Examples::", 1)[1])
     p.add_argument("--policy", required=True,
                    help=f"a checkpoint file, a run directory, or a baseline: "
                         f"{' | '.join(CONTROLLERS)}")
     p.add_argument("--scenario", default=None,
-                   help="square | circle | random or a TOML scene (default: the checkpoint's "
-                        "training scenario, square for baselines)")
-    p.add_argument("--episodes", type=int, default=100, help="episodes to run (default 100)")
+                   help="square | circle | random, a scene family (swap | bottleneck | "
+                        "corridor | crossing), a mix (generalist) or a TOML scene or mix "
+                        "(default: the checkpoint's training scenario, square for baselines)")
+    p.add_argument("--suite", default=None, metavar="NAME_OR_TOML",
+                   help="evaluate every scene of a suite instead: a built-in one (standard | "
+                        "validation | tiny, in learner/suites/) or a suite TOML file")
+    p.add_argument("--split", choices=("validation", "test"), default=None,
+                   help="--suite: run the suite's validation_seed or test_seed (default test)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes to run (default 100; with --suite, each scene's own)")
     p.add_argument("--jitter", action=argparse.BooleanOptionalAction, default=None,
                    help="start/goal noise for square and circle (default on: +-0.3 m, +-0.2 rad)")
     p.add_argument("--n-robots", type=int, default=None, help="robots for circle and random")
-    p.add_argument("--max-steps", type=int, default=1000,
-                   help="steps before a robot times out (default 1000, the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="seeds the episodes and action noise")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="steps before a robot times out (default 1000, the paper's; with "
+                        "--suite, each scene's own)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seeds the episodes and action noise (default 0; with --suite, the "
+                        "suite's test_seed or, with --split validation, its validation_seed)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
                    help="learned policy: act with the Gaussian's means (default)")
@@ -504,11 +583,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learned policy: sample actions from its Gaussian")
     p.add_argument("--envs", type=int, default=1,
                    help="envs stepped together; one batched forward pass over all their robots")
-    p.add_argument("--json", metavar="FILE", default=None, help="write the report as JSON")
+    p.add_argument("--json", metavar="FILE", default=None,
+                   help="write the report as JSON (with --suite: every scene's report, the "
+                        "groups' and the overall aggregate)")
     p.add_argument("--plot-dir", metavar="DIR", default=None,
-                   help="write trajectories.png (4 episodes) and episode_000.gif there")
+                   help="write trajectories.png (4 episodes) and episode_000.gif there (with "
+                        "--suite, in DIR/<scene label>/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     return p
+
+
+def _check_cli(args: argparse.Namespace) -> None:
+    """Options that only make sense with or without ``--suite``."""
+    if args.suite is not None:
+        for flag, v in (("--scenario", args.scenario), ("--n-robots", args.n_robots),
+                        ("--jitter / --no-jitter", args.jitter)):
+            if v is not None:
+                raise EvaluationError(f"{flag} does not apply with --suite (the suite file "
+                                      "sets each scene); give one of --suite or --scenario")
+        if args.split is not None and args.seed is not None:
+            raise EvaluationError(f"--split {args.split} and --seed {args.seed} both pick the "
+                                  "episode seeds; give one")
+    elif args.split is not None:
+        raise EvaluationError(f"--split {args.split} needs --suite (a suite names its "
+                              "validation and test seeds)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -523,15 +621,32 @@ def main(argv: list[str] | None = None) -> int:
     if not args.quiet and err.is_terminal:
         bar = Progress("[bold]evaluate[/]", BarColumn(), MofNCompleteColumn(),
                        TimeElapsedColumn(), console=err)
-    task = bar.add_task("episodes", total=args.episodes) if bar is not None else None
+    task = bar.add_task("episodes", total=args.episodes or 100) if bar is not None else None
+
+    def progress(d: int, n: int) -> None:
+        bar.update(task, completed=d, total=n)
+
+    suite_run = args.suite is not None
     try:
+        _check_cli(args)
         if bar is not None:
             bar.start()
-        report = evaluate(
-            args.policy, args.scenario, args.episodes, n_robots=args.n_robots,
-            jitter=args.jitter, max_steps=args.max_steps, seed=args.seed,
-            deterministic=args.deterministic, envs=args.envs, plot_dir=args.plot_dir,
-            progress=(lambda d, _n: bar.update(task, completed=d)) if bar is not None else None)
+        if suite_run:
+            from learner.suite import run_suite
+
+            report = run_suite(
+                args.policy, args.suite, split=args.split or "test", seed=args.seed,
+                episodes=args.episodes, max_steps=args.max_steps, envs=args.envs,
+                deterministic=args.deterministic, plot_dir=args.plot_dir,
+                progress=progress if bar is not None else None)
+        else:
+            report = evaluate(
+                args.policy, args.scenario, 100 if args.episodes is None else args.episodes,
+                n_robots=args.n_robots, jitter=args.jitter,
+                max_steps=1000 if args.max_steps is None else args.max_steps,
+                seed=0 if args.seed is None else args.seed, deterministic=args.deterministic,
+                envs=args.envs, plot_dir=args.plot_dir,
+                progress=progress if bar is not None else None)
     except (EvaluationError, envsim.ScenarioError, ckpt.CheckpointError, C.ConfigError) as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 2
@@ -539,7 +654,12 @@ def main(argv: list[str] | None = None) -> int:
         if bar is not None:
             bar.stop()
     if not args.quiet:
-        print_report(report)
+        if suite_run:
+            from learner.suite import print_suite
+
+            print_suite(report)
+        else:
+            print_report(report)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
@@ -549,4 +669,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Run the main() of the importable module, not of ``__main__``: learner.suite imports
+    # learner.evaluate, and its EvaluationError must be the class main() catches.
+    from learner.evaluate import main as _main
+
+    raise SystemExit(_main())

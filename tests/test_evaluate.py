@@ -29,7 +29,11 @@ def rates_sum_to_one(r: dict) -> None:
     for row in r["per_robot"]:
         assert math.isclose(row["success_rate"] + row["collision_rate"] + row["timeout_rate"],
                             1.0)
-    assert sum(r["counts"].values()) == r["robot_episodes"] == r["episodes"] * r["n_robots"]
+    # Only the robots placed in each episode count (a mix may place fewer than its envs hold).
+    assert sum(r["counts"].values()) == r["robot_episodes"] == sum(
+        e["n_robots"] for e in r["per_episode"])
+    if r["source"] == "scene":
+        assert r["robot_episodes"] == r["episodes"] * r["n_robots"]
 
 
 def test_straight_collides_in_the_unjittered_square():
@@ -121,7 +125,9 @@ def test_untrained_checkpoint_evaluates_with_its_saved_camera(tmp_path):
     cfg = C.apply(C.default(), {"run": {"run_dir": str(tmp_path / "run")},
                                 "rollout": {"actors": 0},
                                 "ppo": {"learn_std": False, "init_log_std": math.log(0.1)},
-                                "env": {"camera": {"max_range_m": 3.0}}})
+                                "env": {"scenario": "square",
+                                        "scenario_kwargs": {"jitter": True},
+                                        "camera": {"max_range_m": 3.0}}})
     env_cfg, _ = C.build_env(cfg.env)
     run = RunDir(tmp_path / "run")
     run.create(cfg)

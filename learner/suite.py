@@ -1,0 +1,394 @@
+"""Named evaluation suites: a fixed list of scenes, each scored by
+:func:`learner.evaluate.evaluate`.
+
+A suite is a TOML file; the built-in ones are ``learner/suites/<name>.toml`` (``standard``: the
+reported benchmark; ``validation``: a small, cheap one for picking checkpoints during
+training; ``tiny``: two scenes for smoke tests)::
+
+    name = "standard"
+    validation_seed = 1000     # seeds used during training to pick checkpoints
+    test_seed = 2000           # seeds of the reported results; must differ
+    episodes = 50              # default per scene
+    max_steps = 1000           # default per scene
+
+    [[scene]]
+    label = "square"           # unique in the suite; default: the generator's name
+    group = "core"             # optional, default "core"; e.g. "stress" scenes get their own row
+    generator = "square"       # then its parameters, as an envsim mix [[scene]] entry:
+    arena_side_m = 10.0        # a value, or a range [lo, hi] drawn every episode
+    # episodes = 50            # optional per-scene overrides
+    # max_steps = 1000
+
+    [[scene]]
+    label = "warehouse"
+    file = "scenes/warehouse.toml"   # a fixed TOML scene, relative to the suite file
+                                     # (or inline robots / obstacles / random as in a scene file)
+
+Each scene is parsed with ``envsim.mix.entry_from_dict``; a generator scene is evaluated as a
+one-entry :class:`envsim.SceneMix` (its parameters drawn from each episode's seed), a fixed
+scene as its :class:`envsim.ScenarioSpec`. Every scene of a split runs the same episode seeds
+(episode ``i`` of every scene from ``(seed, i)``), ``validation_seed`` or ``test_seed``.
+
+The result has one report per scene (exactly :func:`~learner.evaluate.evaluate`'s, plus its
+``label`` and ``group``), one aggregate per group and an ``overall`` aggregate over every
+scene. Aggregates weight by robot-episodes: the rates are the pooled counts over the pooled
+robot-episodes, ``extra_time_s`` the mean over all successful robot-episodes, ``mean_speed``
+the mean over all robot-steps; ``scene_mean_success_rate`` is the unweighted mean over scenes.
+"""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import envsim
+from envsim.mix import entry_from_dict
+from learner.evaluate import (
+    CONTRACT_KEYS,
+    OUTCOMES,
+    EvaluationError,
+    Policy,
+    evaluate,
+    resolve_policy,
+)
+
+SUITES_DIR = Path(__file__).parent / "suites"
+SPLITS = ("validation", "test")
+DEFAULT_GROUP = "core"
+_TOP_KEYS = {"name", "description", "validation_seed", "test_seed", "episodes", "max_steps",
+             "scene"}
+_SUITE_SCENE_KEYS = ("group", "episodes", "max_steps")  # the rest is an envsim mix entry
+
+__all__ = ["SPLITS", "Suite", "SuiteScene", "aggregate", "builtin_suites", "load_suite",
+           "print_suite", "run_suite"]
+
+
+@dataclass(frozen=True)
+class SuiteScene:
+    """One scene of a suite: what to draw from, and how many episodes of how many steps."""
+
+    label: str
+    group: str
+    source: envsim.ScenarioSpec | envsim.SceneMix
+    episodes: int
+    max_steps: int
+    generator: str | None = None  # the family, None for a fixed scene
+    params: Mapping[str, Any] | None = None
+
+    def describe(self) -> dict[str, Any]:
+        return {"label": self.label, "group": self.group, "generator": self.generator,
+                "params": {k: list(v) if isinstance(v, tuple) else v
+                           for k, v in (self.params or {}).items()}}
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    validation_seed: int
+    test_seed: int
+    scenes: tuple[SuiteScene, ...]
+    path: str | None = None
+    description: str = ""
+
+    def seed(self, split: str) -> int:
+        if split not in SPLITS:
+            raise EvaluationError(f"split {split!r} is invalid; allowed: {' | '.join(SPLITS)}")
+        return self.validation_seed if split == "validation" else self.test_seed
+
+    @property
+    def groups(self) -> list[str]:
+        return list(dict.fromkeys(s.group for s in self.scenes))
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def builtin_suites() -> list[str]:
+    """Names of the suites shipped in ``learner/suites``."""
+    return sorted(p.stem for p in SUITES_DIR.glob("*.toml"))
+
+
+def load_suite(name_or_path: str | Path | Suite) -> Suite:
+    """A built-in suite by name (``standard``, ``validation``, ``tiny``) or a suite TOML file.
+
+    Raises :class:`~learner.evaluate.EvaluationError` naming the file, the scene (index and
+    label) and the field of anything invalid, or listing the built-in suites for an unknown
+    name.
+    """
+    if isinstance(name_or_path, Suite):
+        return name_or_path
+    name = str(name_or_path)
+    path = Path(name)
+    if name in builtin_suites() and not path.is_file():
+        path = SUITES_DIR / f"{name}.toml"
+    elif not path.is_file():
+        raise EvaluationError(
+            f"--suite {name!r} is neither a built-in suite "
+            f"({' | '.join(builtin_suites()) or 'none'}) nor an existing TOML file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise EvaluationError(f"suite file {str(path)!r} cannot be read: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise EvaluationError(f"suite file {str(path)!r} is not valid TOML: {e}") from None
+    return suite_from_dict(raw, source=str(path), base_dir=path.parent)
+
+
+def suite_from_dict(raw: Mapping[str, Any], source: str = "<dict>",
+                    base_dir: Path | None = None) -> Suite:
+    """Build a suite from parsed TOML (format in the module docstring)."""
+    extra = set(raw) - _TOP_KEYS
+    if extra:
+        raise EvaluationError(f"{source}: unknown field(s) {sorted(extra)}; allowed: "
+                              f"{', '.join(sorted(_TOP_KEYS))}")
+    for key in ("validation_seed", "test_seed"):
+        if key not in raw:
+            raise EvaluationError(f"{source}: {key} is missing; it must be an integer >= 0")
+    val = _int(raw["validation_seed"], f"{source}: validation_seed", 0)
+    test = _int(raw["test_seed"], f"{source}: test_seed", 0)
+    if val == test:
+        raise EvaluationError(f"{source}: validation_seed and test_seed are both {val}; they "
+                              "must differ, so checkpoints are not picked on the reported "
+                              "episodes")
+    episodes = _int(raw.get("episodes", 50), f"{source}: episodes", 1)
+    max_steps = _int(raw.get("max_steps", 1000), f"{source}: max_steps", 1, 1_000_000)
+    scenes = raw.get("scene")
+    if not isinstance(scenes, list) or not scenes:
+        raise EvaluationError(f"{source}: scene must be a non-empty array of tables "
+                              "([[scene]] entries)")
+    out: list[SuiteScene] = []
+    for i, s in enumerate(scenes):
+        where = f"{source}: scene[{i}]"
+        if not isinstance(s, Mapping):
+            raise EvaluationError(f"{where} must be a table")
+        if isinstance(s.get("label"), str):
+            where += f" ({s['label']!r})"
+        out.append(_scene(s, where, episodes, max_steps, base_dir))
+    seen: dict[str, int] = {}
+    for i, sc in enumerate(out):
+        if sc.label in seen:
+            raise EvaluationError(f"{source}: scene[{i}]: label = {sc.label!r} is already the "
+                                  f"label of scene[{seen[sc.label]}]; labels must be unique")
+        seen[sc.label] = i
+    name = raw.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise EvaluationError(f"{source}: name = {name!r} must be a non-empty string")
+    desc = raw.get("description", "")
+    if not isinstance(desc, str):
+        raise EvaluationError(f"{source}: description = {desc!r} must be a string")
+    return Suite(name, val, test, tuple(out), source, desc)
+
+
+def _scene(s: Mapping[str, Any], where: str, episodes: int, max_steps: int,
+           base_dir: Path | None) -> SuiteScene:
+    s = dict(s)
+    group = s.pop("group", DEFAULT_GROUP)
+    if not isinstance(group, str) or not group:
+        raise EvaluationError(f"{where}: group = {group!r} must be a non-empty string")
+    n_ep = _int(s.pop("episodes", episodes), f"{where}: episodes", 1)
+    steps = _int(s.pop("max_steps", max_steps), f"{where}: max_steps", 1, 1_000_000)
+    if "weight" in s:
+        raise EvaluationError(f"{where}: weight does not apply to a suite scene (each scene is "
+                              "scored on its own); remove it")
+    label = s.get("label")
+    if label is not None and (not isinstance(label, str) or not label):
+        raise EvaluationError(f"{where}: label = {label!r} must be a non-empty string")
+    try:
+        entry = entry_from_dict(s, where, base_dir)
+        source: envsim.ScenarioSpec | envsim.SceneMix
+        source = entry.spec if entry.spec is not None else envsim.SceneMix(entry.label, (entry,))
+    except envsim.ScenarioError as e:
+        raise EvaluationError(str(e)) from None
+    if entry.spec is not None and label is not None:
+        source = replace(entry.spec, name=entry.label)
+    return SuiteScene(entry.label, group, source, n_ep, steps, entry.generator,
+                      dict(entry.params) if entry.generator is not None else None)
+
+
+def _int(v: Any, what: str, lo: int, hi: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+        allowed = f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}"
+        raise EvaluationError(f"{what} = {v!r} is invalid; allowed: {allowed}")
+    return int(v)
+
+
+# --------------------------------------------------------------------------- running
+
+
+def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
+              seed: int | None = None, episodes: int | None = None,
+              max_steps: int | None = None, envs: int = 1, deterministic: bool = True,
+              env_config: envsim.EnvConfig | None = None, scenes: list[str] | None = None,
+              plot_dir: str | Path | None = None, details: bool = True,
+              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Score ``policy`` on every scene of ``suite``; returns the suite report.
+
+    Args:
+        policy: anything :func:`~learner.evaluate.resolve_policy` takes: ``"straight"`` /
+            ``"orca"``, a checkpoint or run directory (loaded once for all scenes), a
+            :class:`~learner.evaluate.Policy`, a ``PolicyNet`` (its camera and reward from
+            ``env_config``) or a controller object.
+        suite: a built-in suite name, a suite TOML path or a :class:`Suite`.
+        split: ``"validation"`` (the seeds training picks checkpoints on) or ``"test"`` (the
+            reported ones); ignored when ``seed`` is given.
+        seed: episode seeds (episode ``i`` of every scene from ``(seed, i)``) instead of the
+            split's.
+        episodes, max_steps: override every scene's (the suite's defaults or the scene's own).
+        envs: envs stepped together per scene.
+        scenes: evaluate only these labels (in suite order).
+        plot_dir: per scene, ``plot_dir/<label>/`` gets evaluate's plots.
+        details: keep each scene report's ``per_episode`` / ``per_robot`` lists (a periodic
+            validation during training can drop them).
+        progress: ``progress(done, total)`` over the episodes of all scenes.
+
+    Returns:
+        ``{"suite", "suite_file", "split", "seed", "policy", ..., "scenes": {label: report},
+        "groups": {group: aggregate}, "overall": aggregate, "wall_s"}``; every scene report
+        and aggregate has :data:`~learner.evaluate.CONTRACT_KEYS`.
+    """
+    t0 = time.perf_counter()
+    st = load_suite(suite)
+    if seed is None:
+        seed = st.seed(split)
+    else:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise EvaluationError(f"--seed {seed!r} is invalid; allowed: an integer")
+        split = "custom"
+    chosen = list(st.scenes)
+    if scenes is not None:
+        labels = [s.label for s in st.scenes]
+        unknown = [x for x in scenes if x not in labels]
+        if unknown:
+            raise EvaluationError(f"suite {st.name!r} has no scene(s) {unknown}; its scenes: "
+                                  f"{', '.join(labels)}")
+        chosen = [s for s in st.scenes if s.label in scenes]
+    for flag, v in (("--episodes", episodes), ("--max-steps", max_steps)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer)
+                              or v < 1):
+            raise EvaluationError(f"{flag} {v!r} is invalid; allowed: an integer >= 1")
+    pol: Policy = resolve_policy(policy)  # a checkpoint is read once, not once per scene
+    total = sum(episodes or s.episodes for s in chosen)
+    done = 0
+    reports: dict[str, dict[str, Any]] = {}
+    for sc in chosen:
+        n = int(episodes or sc.episodes)
+        base = done
+
+        def step(d: int, _n: int, base: int = base) -> None:
+            if progress is not None:
+                progress(base + d, total)
+
+        r = evaluate(pol, sc.source, n, max_steps=int(max_steps or sc.max_steps),
+                     seed=int(seed), deterministic=deterministic, envs=envs,
+                     env_config=env_config,
+                     plot_dir=Path(plot_dir) / sc.label if plot_dir is not None else None,
+                     progress=step)
+        done += n
+        if not details:
+            for k in ("per_episode", "per_robot", "env"):
+                r.pop(k, None)
+        reports[sc.label] = {"label": sc.label, "group": sc.group, **r,
+                             "scene": sc.describe()}
+    by_group: dict[str, list[dict[str, Any]]] = {}
+    for sc in chosen:
+        by_group.setdefault(sc.group, []).append(reports[sc.label])
+    first = next(iter(reports.values()))
+    return {
+        "suite": st.name,
+        "suite_file": st.path,
+        "split": split,
+        "seed": int(seed),
+        "policy": pol.name,
+        "policy_kind": first["policy_kind"],
+        "checkpoint_update": pol.update,
+        "settings": {"episodes": episodes, "max_steps": max_steps, "envs": envs,
+                     "deterministic": deterministic},
+        "scenes": reports,
+        "groups": {g: aggregate(rs) for g, rs in by_group.items()},
+        "overall": aggregate(list(reports.values())),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def aggregate(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pool scene reports, weighting by robot-episodes (see the module docstring)."""
+    if not reports:
+        raise ValueError("aggregate() needs at least one report")
+    robot_eps = sum(r["robot_episodes"] for r in reports)
+    counts = {o: sum(r["counts"][o] for r in reports) for o in OUTCOMES}
+    steps = sum(r["agent_steps"] for r in reports)
+    ok = counts["success"]
+    timed = [(r["extra_time_s"], r["counts"]["success"]) for r in reports
+             if r["extra_time_s"] is not None]
+    arrivals = [(r["arrival_time_s"], r["counts"]["success"]) for r in reports
+                if r["arrival_time_s"] is not None]
+    gaps = [r["min_separation_m"] for r in reports if r["min_separation_m"] is not None]
+    episodes = sum(r["episodes"] for r in reports)
+    out = {
+        "scenes": [r.get("label", r["scenario"]) for r in reports],
+        "episodes": episodes,
+        "robot_episodes": robot_eps,
+        **{f"{o}_rate": counts[o] / robot_eps for o in OUTCOMES},
+        "counts": counts,
+        "all_success_rate": sum(r["all_success_rate"] * r["episodes"] for r in reports)
+        / episodes,
+        "extra_time_s": sum(v * k for v, k in timed) / ok if ok else None,
+        "arrival_time_s": sum(v * k for v, k in arrivals) / ok if ok else None,
+        "mean_speed": sum(r["mean_speed"] * r["agent_steps"] for r in reports) / steps
+        if steps else 0.0,
+        "min_separation_m": min(gaps) if gaps else None,
+        "scene_mean_success_rate": float(np.mean([r["success_rate"] for r in reports])),
+        "scene_mean_collision_rate": float(np.mean([r["collision_rate"] for r in reports])),
+        "agent_steps": steps,
+        "wall_s": sum(r["wall_s"] for r in reports),
+    }
+    assert set(CONTRACT_KEYS) <= set(out)
+    return out
+
+
+# --------------------------------------------------------------------------- table
+
+
+def print_suite(result: dict[str, Any], console: Any = None) -> None:
+    """One row per scene, then one per group (when there are several) and the overall row."""
+    from rich.console import Console
+    from rich.table import Table
+
+    if console is None:
+        console = Console()
+        if not console.is_terminal:  # a pipe or a file: no need to squeeze into 80 columns
+            console = Console(width=max(console.width, 132))
+
+    def f(v: Any, spec: str = ".3f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    t = Table(title=f"{result['policy']} on suite {result['suite']} ({result['split']} split, "
+                    f"seed {result['seed']})")
+    for c, j in (("scene", "left"), ("group", "left"), ("robots", "right"),
+                 ("episodes", "right"), ("robot-eps", "right"), ("success", "right"),
+                 ("collision", "right"), ("timeout", "right"), ("extra s", "right"),
+                 ("speed", "right"), ("min sep m", "right"), ("wall s", "right")):
+        t.add_column(c, justify=j)
+
+    def row(name: str, group: str, robots: str, r: dict[str, Any], **kw: Any) -> None:
+        t.add_row(name, group, robots, str(r["episodes"]), str(r["robot_episodes"]),
+                  f(r["success_rate"]), f(r["collision_rate"]), f(r["timeout_rate"]),
+                  f(r["extra_time_s"], ".2f"), f(r["mean_speed"], ".2f"),
+                  f(r["min_separation_m"], ".2f"), f(r["wall_s"], ".1f"), **kw)
+
+    for label, r in result["scenes"].items():
+        lo, hi = r.get("n_robots_range") or (r["n_robots"], r["n_robots"])
+        row(label, r["group"], f"{lo}-{hi}" if lo != hi else str(hi), r)
+    t.add_section()
+    if len(result["groups"]) > 1:
+        for g, r in result["groups"].items():
+            row(f"group {g}", g, "", r, style="italic")
+        t.add_section()
+    row("overall", "", "", result["overall"], style="bold")
+    console.print(t)

@@ -1,0 +1,277 @@
+"""learner.suite and evaluate() on scene mixes: real envs, real MuJoCo, few short episodes."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import envsim
+from envsim.mix import entry_from_dict
+from learner.evaluate import CONTRACT_KEYS, EvaluationError, evaluate, main
+from learner.suite import aggregate, builtin_suites, load_suite, run_suite
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+
+TWO_SCENES = """
+name = "two"
+validation_seed = 10
+test_seed = 20
+episodes = 2
+max_steps = 60
+
+[[scene]]
+label = "square"
+generator = "square"
+
+[[scene]]
+label = "circle_2_4"
+group = "stress"
+generator = "circle"
+n_robots = [2, 4]
+radius_m = 2.0
+arena_side_m = 6.0
+episodes = 4
+"""
+
+
+@pytest.fixture
+def two(tmp_path) -> Path:
+    p = tmp_path / "two.toml"
+    p.write_text(TWO_SCENES)
+    return p
+
+
+def check_report(r: dict) -> None:
+    """A scene report: the contract keys, rates summing to 1, robot-episodes = the robots that
+    were in each episode."""
+    assert set(CONTRACT_KEYS) <= set(r)
+    assert math.isclose(r["success_rate"] + r["collision_rate"] + r["timeout_rate"], 1.0)
+    assert sum(r["counts"].values()) == r["robot_episodes"]
+    assert r["robot_episodes"] == sum(e["n_robots"] for e in r["per_episode"])
+    assert all(len(e["outcomes"]) == e["n_robots"] for e in r["per_episode"])
+    assert len(r["per_episode"]) == r["episodes"]
+
+
+def check_pooled(agg: dict, reports: list[dict]) -> None:
+    """An aggregate is the robot-episode-weighted pool of its scenes."""
+    n = sum(r["robot_episodes"] for r in reports)
+    assert agg["robot_episodes"] == n
+    assert agg["episodes"] == sum(r["episodes"] for r in reports)
+    for o in ("success", "collision", "timeout"):
+        assert agg["counts"][o] == sum(r["counts"][o] for r in reports)
+        assert math.isclose(agg[f"{o}_rate"], sum(r[f"{o}_rate"] * r["robot_episodes"]
+                                                  for r in reports) / n)
+    steps = sum(r["agent_steps"] for r in reports)
+    assert math.isclose(agg["mean_speed"],
+                        sum(r["mean_speed"] * r["agent_steps"] for r in reports) / steps)
+
+
+def test_cli_suite_straight_prints_rows_and_writes_every_scene(two, tmp_path, capsys):
+    out = tmp_path / "suite.json"
+    assert main(["--suite", str(two), "--policy", "straight", "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    for row in ("square", "circle_2_4", "group core", "group stress", "overall"):
+        assert row in table
+    r = json.loads(out.read_text())
+    assert r["suite"] == "two" and r["split"] == "test" and r["seed"] == 20
+    assert list(r["scenes"]) == ["square", "circle_2_4"]
+    for rep in r["scenes"].values():
+        check_report(rep)
+        assert rep["settings"]["max_steps"] == 60 and rep["settings"]["seed"] == 20
+    sq, circ = r["scenes"]["square"], r["scenes"]["circle_2_4"]
+    assert sq["episodes"] == 2 and sq["robot_episodes"] == 8 and sq["group"] == "core"
+    assert circ["episodes"] == 4 and circ["group"] == "stress" and circ["source"] == "mix"
+    assert circ["scene"]["params"]["n_robots"] == [2, 4]
+    check_pooled(r["overall"], [sq, circ])
+    check_pooled(r["groups"]["core"], [sq])
+    check_pooled(r["groups"]["stress"], [circ])
+    assert r["overall"]["scenes"] == ["square", "circle_2_4"]
+    assert set(CONTRACT_KEYS) <= set(r["overall"])
+
+
+def test_orca_suite_counts_only_the_robots_of_each_episode(two):
+    r = run_suite("orca", two, split="validation")
+    assert r["seed"] == 10 and r["policy"] == "orca"
+    circ = r["scenes"]["circle_2_4"]
+    for rep in r["scenes"].values():
+        check_report(rep)
+    drawn = [e["n_robots"] for e in circ["per_episode"]]
+    assert len(set(drawn)) > 1 and set(drawn) <= {2, 3, 4}  # envs have room for 4
+    assert circ["robot_episodes"] == sum(drawn) < 4 * circ["episodes"]
+    assert circ["n_robots_range"] == [min(drawn), max(drawn)]
+    # Robot i took part only in the episodes that placed more than i robots.
+    assert [p["episodes"] for p in circ["per_robot"]] == \
+        [sum(d > i for d in drawn) for i in range(max(drawn))]
+    check_pooled(r["overall"], list(r["scenes"].values()))
+
+
+def test_validation_and_test_seeds_give_different_episodes(two):
+    val = run_suite("straight", two, split="validation", episodes=2, max_steps=3)
+    test = run_suite("straight", two, split="test", episodes=2, max_steps=3)
+    again = run_suite("straight", two, split="test", episodes=2, max_steps=3)
+    assert (val["seed"], test["seed"]) == (10, 20)
+    for label in ("square", "circle_2_4"):
+        v, t = val["scenes"][label]["per_episode"], test["scenes"][label]["per_episode"]
+        assert {e["seed"] for e in v}.isdisjoint(e["seed"] for e in t)
+        # Three steps barely move the robots: the gaps are the drawn starts'.
+        assert [e["min_separation_m"] for e in v] != [e["min_separation_m"] for e in t]
+        assert again["scenes"][label]["per_episode"] == t  # and each split is reproducible
+    custom = run_suite("straight", two, seed=7, episodes=1, max_steps=2, scenes=["square"])
+    assert custom["split"] == "custom" and list(custom["scenes"]) == ["square"]
+
+
+def test_builtin_suites_cover_the_scene_classes():
+    assert {"standard", "validation", "tiny"} <= set(builtin_suites())
+    std = load_suite("standard")
+    assert std.validation_seed != std.test_seed
+    by = {s.label: s for s in std.scenes}
+    gens = {s.generator for s in std.scenes}
+    assert gens == set(envsim.FAMILIES)
+    assert by["square"].source.max_arena_side_m == 10.0
+    assert sorted(s.source.max_robots for s in std.scenes if s.generator == "circle") == \
+        [6, 10, 16, 20]
+    stress = [s for s in std.scenes if s.group == "stress"]
+    assert {s.source.max_robots for s in stress} == {20, 14}
+    assert any(s.params.get("n_obstacles") == (3, 5) for s in std.scenes if s.params)
+    val = load_suite("validation")
+    assert 6 <= len(val.scenes) <= 8 and val.validation_seed != val.test_seed
+    assert all(s.max_steps == 500 and s.episodes <= 10 for s in val.scenes)
+    assert {s.generator for s in val.scenes} == set(envsim.FAMILIES)
+
+
+@pytest.mark.parametrize("patch, words", [
+    ({"scene[1]": 'n_robot = 3'}, ["scene[1]", "'circle_2_4'", "n_robot"]),
+    ({"scene[1]": 'episodes = 0'}, ["scene[1]", "episodes = 0", ">= 1"]),
+    ({"scene[0]": 'generator = "hexagon"'}, ["scene[0]", "'hexagon'", "bottleneck"]),
+    ({"top": 'test_seed = 10'}, ["validation_seed", "test_seed", "differ"]),
+    ({"top": 'episods = 3'}, ["episods", "allowed"]),
+    ({"scene[1]": 'group = 3'}, ["scene[1]", "group = 3"]),
+    ({"scene[1]": 'label = "square"'}, ["scene[1]", "'square'", "unique"]),
+])
+def test_bad_suite_file_names_the_scene_and_field(tmp_path, patch, words):
+    text = TWO_SCENES
+    for where, line in patch.items():
+        if where == "top":
+            key = line.split(" =")[0]
+            text = "\n".join(x for x in text.splitlines() if not x.startswith(key + " "))
+            text = line + "\n" + text
+        else:
+            i = int(where[6])
+            parts = text.split("[[scene]]\n")
+            key = line.split(" =")[0]
+            body = "\n".join(x for x in parts[i + 1].splitlines() if not x.startswith(key + " "))
+            parts[i + 1] = line + "\n" + body + "\n"
+            text = "[[scene]]\n".join(parts)
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(EvaluationError) as e:
+        load_suite(p)
+    for w in words:
+        assert w in str(e.value)
+    assert str(p) in str(e.value)
+
+
+def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
+    p = subprocess.run([sys.executable, "-m", "learner.evaluate", "--policy", "straight",
+                        "--suite", "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert "'nope'" in lines[0] and "standard" in lines[0] and "validation" in lines[0]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--suite", "tiny", "--scenario", "square"], ["--scenario", "--suite"]),
+    (["--suite", "tiny", "--split", "test", "--seed", "3"], ["--split", "--seed"]),
+    (["--split", "validation"], ["--split", "--suite"]),
+])
+def test_suite_option_conflicts_exit_2(argv, words, capsys):
+    assert main(["--policy", "straight", *argv]) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err
+
+
+def test_evaluate_takes_a_mix_a_family_name_and_a_mix_file(tmp_path):
+    entry = entry_from_dict({"generator": "circle", "n_robots": [2, 4], "radius_m": 2.0,
+                             "arena_side_m": 6.0}, "test")
+    mix = envsim.SceneMix("circles", (entry,))
+    r = evaluate("straight", mix, 3, max_steps=40, seed=1, envs=2, plot_dir=tmp_path / "p",
+                 gif_episodes=0)
+    check_report(r)
+    assert r["scenario"] == "circles" and r["scene_counts"] == {"circle": 3}
+    assert (tmp_path / "p" / "trajectories.png").is_file()
+    one = evaluate("straight", mix, 3, max_steps=40, seed=1)  # the same episodes with one env
+    assert one["per_episode"] == r["per_episode"]
+
+    fam = evaluate("straight", "bottleneck", 1, max_steps=20, seed=0)
+    check_report(fam)
+    assert fam["scenario"] == "bottleneck" and fam["source"] == "mix"
+    with pytest.raises(EvaluationError, match="--n-robots"):
+        evaluate("straight", "bottleneck", 1, n_robots=3)
+
+    f = tmp_path / "mix.toml"
+    f.write_text('name = "pairs"\n[[scene]]\ngenerator = "swap"\n[[scene]]\n'
+                 'generator = "crossing"\nn_per_flow = 1\n')
+    m = evaluate("straight", str(f), 2, max_steps=20, seed=0)
+    check_report(m)
+    assert m["scenario"] == "pairs"
+    assert main(["--policy", "straight", "--scenario", str(f), "--episodes", "1",
+                 "--max-steps", "5", "--quiet"]) == 0
+
+
+def test_run_suite_takes_a_policy_net_with_its_env_config(two):
+    from actors import PolicyNet
+
+    cfg = envsim.EnvConfig(camera=envsim.CameraConfig(max_range_m=3.0))
+    net = PolicyNet(cfg.camera.spec)
+    r = run_suite(net, two, episodes=1, max_steps=3, env_config=cfg, details=False)
+    assert r["policy_kind"] == "network"
+    for rep in r["scenes"].values():
+        assert "per_episode" not in rep and set(CONTRACT_KEYS) <= set(rep)
+    assert r["overall"] == aggregate(list(r["scenes"].values()))
+
+
+def test_checkpoint_of_a_mix_run_evaluates_on_its_mix_and_on_a_suite(tmp_path, two):
+    # The default preset trains on the generalist mix: evaluate() defaults to it, and
+    # run_suite() loads the checkpoint once and uses its camera on every scene.
+    from learner import config as C
+    from learner.collect import SerialCollector
+    from learner.display import Display
+    from learner.learner import Learner
+    from learner.rundir import RunDir
+    from learner.trainer import Trainer
+
+    cfg = C.apply(C.default(), {"run": {"run_dir": str(tmp_path / "run")},
+                                "rollout": {"actors": 0},
+                                "env": {"camera": {"max_range_m": 3.0}}})
+    env_cfg, source = C.build_env(cfg.env)
+    assert isinstance(source, envsim.SceneMix)
+    run = RunDir(tmp_path / "run")
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo, seed=0)
+    Trainer(cfg, run, learner, SerialCollector(lambda i: _NoWorker()), 10.0,
+            Display(1, enabled=False)).checkpoint()
+
+    r = evaluate(str(run.path), None, 2, max_steps=4, seed=5)
+    check_report(r)
+    assert r["scenario"] == cfg.env.scenario and r["source"] == "mix"
+    s = run_suite(str(run.path), two, episodes=1, max_steps=3)
+    assert s["policy_kind"] == "network" and s["checkpoint_update"] == 0
+    for rep in s["scenes"].values():
+        check_report(rep)
+        assert rep["env"]["camera"]["max_range_m"] == 3.0
+
+
+class _NoWorker:
+    """The Trainer's checkpoint needs a collector, not its envs."""
+
+    def close(self) -> None:
+        pass
