@@ -212,6 +212,14 @@ class RunConfig:
     mujoco_gl: str = _f("egl", "MUJOCO_GL of the rollout actors", "str", choices=GL_BACKENDS)
     learner_threads: int = _f(0, "torch CPU threads of the learner; 0 = torch default", "int",
                               lo=0, hi=1024)
+    eval_every: int = _f(0, "validate every N updates on eval_suite's validation seeds "
+                         "(eval/* metrics, checkpoints/best.pt); 0 = never", "int",
+                         lo=0, hi=10**7)
+    eval_suite: str = _f("validation", "the validation suite: a built-in name or a suite "
+                         "TOML path", "str")
+    eval_episodes: int = _f(0, "episodes per validation scene; 0 = the suite's", "int",
+                            lo=0, hi=100_000)
+    eval_envs: int = _f(4, "envs stepped together per validation scene", "int", lo=1, hi=256)
 
     def __post_init__(self) -> None:
         _check("run", self)
@@ -312,8 +320,11 @@ def default() -> TrainConfig:
       does not depend on a perfect renderer.
     - learning rate annealed linearly to 10 % over the run and an epoch stop at approx_kl
       0.05: the square-only run collapsed twice late in training at a constant rate.
-    - asynchronous collection, 2 actors x 2 envs x 128-step fragments (4 robots each), lag of
-      at most 4 versions: throughput without going far off-policy.
+    - asynchronous collection, 2 actors x 2 envs x 128-step fragments, lag of at most 4
+      versions: throughput without going far off-policy.
+    - validation every 40 updates on the ``validation`` suite (4 episodes per scene, its
+      validation seeds), in a Ray task beside the actors; ``checkpoints/best.pt`` keeps the
+      best, since PPO's latest weights are not always its best.
     """
     return TrainConfig(
         preset="default",
@@ -325,7 +336,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
                        camera=dict(DEFAULT_SENSOR)),
-        run=RunConfig(total_steps=1_500_000),
+        run=RunConfig(total_steps=1_500_000, eval_every=40, eval_episodes=4),
     )
 
 

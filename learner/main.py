@@ -147,6 +147,14 @@ def validate(argv: list[str] | None = None):
                             f"(got {cfg.rollout.inflight_per_actor})")
     os.environ.setdefault("MUJOCO_GL", cfg.run.mujoco_gl)  # before envsim imports mujoco
     env_cfg, spec = C.build_env(cfg.env)
+    if cfg.run.eval_every:
+        from learner.evaluate import EvaluationError
+        from learner.suite import load_suite
+
+        try:
+            load_suite(cfg.run.eval_suite)
+        except EvaluationError as e:
+            raise C.ConfigError(f"run.eval_suite = {cfg.run.eval_suite!r}: {e}") from None
     from learner.trainer import resolve_device
 
     device = resolve_device(cfg.run.device)
@@ -195,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     from learner.learner import Learner
     from learner.rundir import RunDir
     from learner.trainer import Trainer, worker_seed
+    from learner.validation import Validator
 
     if cfg.run.learner_threads:
         torch.set_num_threads(cfg.run.learner_threads)
@@ -222,7 +231,12 @@ def main(argv: list[str] | None = None) -> int:
     display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
     arena = getattr(spec, "max_arena_side_m", None) or spec.arena_side_m
     curriculum = spec if isinstance(spec, envsim.Curriculum) else None
-    trainer = Trainer(cfg, run, learner, collector, arena, display, curriculum=curriculum)
+    validator = None
+    if cfg.run.eval_every:
+        validator = Validator(cfg, run.checkpoints,
+                              None if r.actors == 0 else actor_env_vars(cfg))
+    trainer = Trainer(cfg, run, learner, collector, arena, display, curriculum=curriculum,
+                      validator=validator)
     # SIGTERM (a scheduler, `kill`) and Ctrl-C stop cleanly at the next update boundary.
     signal.signal(signal.SIGTERM, trainer.request_stop)
     signal.signal(signal.SIGINT, trainer.request_stop)

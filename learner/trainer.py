@@ -17,6 +17,7 @@ Two schedules:
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -33,6 +34,7 @@ from learner.episodes import EpisodeLog
 from learner.learner import Learner
 from learner.plots import plot_all
 from learner.rundir import RunDir
+from learner.validation import Validator
 
 MAX_CONSECUTIVE_FAILURES = 5  # per actor, calls that raised (not deaths) before we give up
 COUNTERS = ("update", "batches", "bad_batches", "stale_batches", "actor_restarts",
@@ -53,7 +55,8 @@ class Trainer:
     """
 
     def __init__(self, cfg: C.TrainConfig, run: RunDir, learner: Learner, collector: Any,
-                 arena_side_m: float, display: Display, curriculum: Any = None):
+                 arena_side_m: float, display: Display, curriculum: Any = None,
+                 validator: Validator | None = None):
         self.cfg, self.run, self.learner, self.collector = cfg, run, learner, collector
         self.arena_side_m = arena_side_m
         self.display = display
@@ -71,6 +74,7 @@ class Trainer:
         self.curriculum = curriculum  # an envsim.Curriculum, or None
         self.stage = 0
         self._last_eval_success: float | None = None
+        self.validator = validator
 
     # ------------------------------------------------------------------ state
 
@@ -83,7 +87,8 @@ class Trainer:
             "trainer": {"counters": dict(self.counters), "wall_s": self._wall_now(),
                         "episodes": self.episodes.state_dict(),
                         "restarts_per_actor": list(getattr(self.collector, "restarts", [0])),
-                        "stage": self.stage},
+                        "stage": self.stage,
+                        "validation": self.validator.state_dict() if self.validator else {}},
             "config_toml": C.dumps(self.cfg),
         }
 
@@ -96,6 +101,8 @@ class Trainer:
         self.episodes.load_state_dict(tr["episodes"])
         self._last_ckpt = self.counters["update"]
         self.stage = int(tr.get("stage", 0))
+        if self.validator is not None:
+            self.validator.load_state_dict(tr.get("validation", {}))
         self.collector.publish_stage(self.stage)
 
     def _wall_now(self) -> float:
@@ -248,6 +255,8 @@ class Trainer:
             **m,
             **{f"time/{k}": v for k, v in self._times.items()},
         }
+        if self.validator is not None:
+            row.update(self._validation(c["update"]))
         if self.curriculum is not None:
             self._advance_stage(row)
         self._t_last = now
@@ -255,6 +264,27 @@ class Trainer:
         self.display.update(row)
         if c["update"] % self.cfg.run.checkpoint_every == 0:
             self.checkpoint()
+
+    def _validation(self, update: int) -> dict[str, Any]:
+        """Numbers of a finished validation, and a new one when it is due. The last update
+        of a run is always validated and waited for, so its row holds the final numbers."""
+        v = self.validator
+        # (a stop signal skips it: whoever sends SIGTERM wants the run to end now)
+        final = self.learner.agent_steps >= self.cfg.run.total_steps
+        out = v.poll(wait_s=900.0 if final else 0.0)
+        if v.due(update) or final:
+            # A copy: the live optimiser and (on CPU) net tensors change while it runs.
+            out.update(v.submit(update, self.learner.weights()[0],
+                                copy.deepcopy(self.state_dict())))
+            if final:
+                out.update(v.poll(wait_s=900.0))
+        if "eval/success_rate" in out:
+            self._last_eval_success = out["eval/success_rate"]
+            self.display.message(
+                f"[eval] update {int(out['eval/update'])}: success {out['eval/success_rate']:.3f}"
+                f", collisions {out['eval/collision_rate']:.3f}, score {out['eval/score']:.3f}"
+                + (" (best)" if out.get("eval/best") else ""))
+        return out
 
     def _advance_stage(self, row: dict[str, Any]) -> None:
         """Move to the next curriculum stage when this one's condition holds; the success
