@@ -309,7 +309,9 @@ def default() -> TrainConfig:
       progress term made the robots spin.
     - a collision ends only the robot that collided: the other robots keep learning from the
       rest of their episode instead of being reset.
-    - the ``generalist`` scene mix (``envsim/scenes/generalist.toml``): circles of 2-12 robots,
+    - the ``curriculum`` (``envsim/scenes/curriculum.toml``): 250k agent-steps of the
+      ``starter`` mix (2-6 robots, at most 3 small obstacles), then to the end the
+      ``generalist`` mix (``envsim/scenes/generalist.toml``): circles of 2-12 robots,
       random layouts of 2-10 in 8-14 m arenas, random layouts with 2-6 random boxes and
       cylinders, two-robot swaps past an obstacle, bottlenecks, corridors, crossing flows and
       the jittered square, drawn anew every episode. Trained on the square alone the policy
@@ -331,7 +333,7 @@ def default() -> TrainConfig:
         ppo=PPOConfig(reward_scale=0.1, epochs=3, minibatches=4, anneal_lr=True,
                       lr_final_frac=0.1, target_kl=0.05),
         rollout=RolloutConfig(),
-        env=EnvSection(scenario="generalist", scenario_kwargs={}, max_steps=400,
+        env=EnvSection(scenario="curriculum", scenario_kwargs={}, max_steps=400,
                        collision_ends="agent",
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),

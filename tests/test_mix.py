@@ -121,7 +121,7 @@ def test_mix_toml_round_and_errors(tmp_path):
 
 
 def test_builtin_mix_loads():
-    assert "generalist" in envsim.builtin_mixes()
+    assert {"generalist", "starter", "curriculum"} <= set(envsim.builtin_mixes())
     mix = build_source("generalist")
     assert mix.max_robots == 12
     names = {mix.sample(np.random.default_rng(s)).name for s in range(200)}
