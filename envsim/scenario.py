@@ -331,6 +331,15 @@ def _validate(s: ScenarioSpec) -> None:
             if not 0.0 < v <= s.arena_side_m:
                 raise ScenarioError(
                     f"obstacles[{i}] size {v!r} is out of range; allowed 0..{s.arena_side_m} m")
+    for i, rob in enumerate(s.robots):
+        for key, pt in (("start", rob.start[:2]), ("goal", rob.goal)):
+            for j, o in enumerate(s.obstacles):
+                gap = obstacle_gap_m(pt, o)
+                if gap <= r:
+                    raise ScenarioError(
+                        f"robots[{i}].{key}={list(pt)} is inside or touching obstacles[{j}] "
+                        f"(centre {gap:.3f} m from its surface); it must be more than the robot "
+                        f"radius {r:.3f} m away")
     if s.random is not None:
         rl = s.random
         if not (isinstance(rl.n_robots, int) and 1 <= rl.n_robots <= MAX_ROBOTS):
@@ -344,6 +353,27 @@ def _validate(s: ScenarioSpec) -> None:
                 f"random.min_travel_m={rl.min_travel_m!r}; allowed 0..{s.arena_side_m} m")
         if not r <= rl.margin_m < half:
             raise ScenarioError(f"random.margin_m={rl.margin_m!r}; allowed {r:.3f}..{half} m")
+        # Disks of diameter min_spacing around every start must fit the usable floor (the
+        # densest packing covers ~91 %): an impossible layout fails here, not after 16 s of
+        # rejection sampling in every reset.
+        usable = (2 * (half - rl.margin_m)) ** 2
+        need = rl.n_robots * math.pi * (rl.min_spacing_m / 2) ** 2 / 0.9069
+        if need > usable:
+            raise ScenarioError(
+                f"random layout of {rl.n_robots} robots {rl.min_spacing_m} m apart needs "
+                f"{need:.1f} m^2 but the arena leaves {usable:.1f} m^2 inside the margin; "
+                "lower random.n_robots or random.min_spacing_m, or enlarge arena_side_m")
+
+
+def obstacle_gap_m(p: Any, o: Obstacle) -> float:
+    """Distance (m) from point ``p`` to the surface of obstacle ``o``; negative inside."""
+    d = np.asarray(p, dtype=np.float64)[:2] - np.asarray(o.center)
+    if isinstance(o, CylinderObstacle):
+        return float(np.hypot(*d) - o.radius_m)
+    c, sn = math.cos(-o.yaw_rad), math.sin(-o.yaw_rad)
+    local = np.abs([c * d[0] - sn * d[1], sn * d[0] + c * d[1]]) - np.asarray(o.half_size)
+    outside = float(np.hypot(*np.maximum(local, 0.0)))
+    return outside if outside > 0 else float(local.max())
 
 
 def _sample_random(s: ScenarioSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -352,17 +382,7 @@ def _sample_random(s: ScenarioSpec, rng: np.random.Generator) -> tuple[np.ndarra
     lim = s.arena_side_m / 2.0 - rl.margin_m
 
     def free(p: np.ndarray) -> bool:
-        for o in s.obstacles:
-            if isinstance(o, CylinderObstacle):
-                if np.hypot(*(p - o.center)) < o.radius_m + rl.margin_m:
-                    return False
-            else:
-                c, sn = math.cos(-o.yaw_rad), math.sin(-o.yaw_rad)
-                d = p - np.asarray(o.center)
-                local = np.array([c * d[0] - sn * d[1], sn * d[0] + c * d[1]])
-                if np.all(np.abs(local) < np.asarray(o.half_size) + rl.margin_m):
-                    return False
-        return True
+        return all(obstacle_gap_m(p, o) >= rl.margin_m for o in s.obstacles)
 
     for _ in range(200):
         starts: list[np.ndarray] = []

@@ -126,3 +126,26 @@ def test_bad_toml_files(tmp_path):
         envsim.make_env("square", max_steps=0)
     with pytest.raises(ValueError, match="collision_ends='never'"):
         envsim.make_env("square", collision_ends="never")
+
+
+def test_starts_and_goals_inside_obstacles_are_rejected_at_load():
+    box = envsim.BoxObstacle((0.0, 0.0), (1.0, 0.5), 0.3)
+    for start, goal, where in (((0.2, 0.1, 0.0), (3.0, 0.0), r"robots\[0\]\.start"),
+                               ((-3.0, 0.0, 0.0), (0.9, 0.2), r"robots\[0\]\.goal"),
+                               ((-3.0, 0.0, 0.0), (0.0, 0.62), r"robots\[0\]\.goal")):
+        with pytest.raises(envsim.ScenarioError, match=where + r".*obstacles\[0\]"):
+            envsim.ScenarioSpec("s", (envsim.RobotSpec(start, goal),), obstacles=(box,))
+    cyl = envsim.CylinderObstacle((2.0, 0.0), 0.5)
+    with pytest.raises(envsim.ScenarioError, match=r"robots\[0\]\.goal"):
+        envsim.ScenarioSpec("s", (envsim.RobotSpec((-3.0, 0.0, 0.0), (2.6, 0.0)),),
+                            obstacles=(cyl,))
+    ok = envsim.ScenarioSpec("s", (envsim.RobotSpec((-3.0, 0.0, 0.0), (2.8, 0.0)),),
+                             obstacles=(cyl,))
+    assert ok.n_robots == 1
+
+
+def test_impossible_random_layout_fails_at_load_naming_the_fields():
+    with pytest.raises(envsim.ScenarioError, match=r"needs .* m\^2.*random.n_robots"):
+        envsim.ScenarioSpec("r", (), 10.0, random=envsim.RandomLayout(64, 1.5, 1.0))
+    ok = envsim.ScenarioSpec("r", (), 10.0, random=envsim.RandomLayout(30, 1.0, 1.0))
+    assert len(ok.sample(np.random.default_rng(0))[0]) == 30
