@@ -106,7 +106,7 @@ def test_mix_toml_round_and_errors(tmp_path):
         'generator = "circle"\nn_robots = [6, 2]': "n_robots",
         'generator = "circle"\nspeed = 3': "unknown option",
         'generator = "circle"\nweight = 0': "weight",
-        'generator = "random"\nn_robots = [60, 64]\narena_side_m = 4.0': "could not place",
+        'generator = "random"\nn_robots = [60, 64]\narena_side_m = 4.0': "needs .* m\\^2",
         'file = "missing.toml"': "does not exist",
     }
     for body, needle in bad.items():
