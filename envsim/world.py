@@ -26,6 +26,9 @@ GOAL_RGBA = "0.1 0.8 0.2 0.6"
 WALL_RGBA = "0.6 0.6 0.6 1"
 OBSTACLE_RGBA = "0.75 0.45 0.2 1"
 TOP_VIEW_PX = 480
+CYLINDER_SLICES = 32
+"""Polygon sides of every drawn cylinder: within 0.9 mm of the true radius, under the 1 mm
+depth quantum (benchmarks/render_slices.py measures what 128 would cost)."""
 
 
 def agent_name(i: int) -> str:
@@ -64,10 +67,9 @@ def build_mjcf(
         f'  <statistic extent="{extent:.6g}" center="0 0 0.5"/>',
         "  <visual>",
         f'    <global offwidth="{offscreen_width}" offheight="{offscreen_height}"/>',
-        # No multisampling (each pixel is the sample at its centre, as a ray sees it) and 32
-        # slices per cylinder: the polygon is within 0.9 mm of the true radius (under the 1 mm
-        # depth quantum), and with n robots seeing n cylinders it renders 2-3x faster than 128.
-        '    <quality offsamples="0" shadowsize="0" numslices="32"/>',
+        # No multisampling (each pixel is the sample at its centre, as a ray sees it) and
+        # CYLINDER_SLICES sides per cylinder: n robots see n cylinders, so slices cost n^2.
+        f'    <quality offsamples="0" shadowsize="0" numslices="{CYLINDER_SLICES}"/>',
         f'    <map znear="{near_m / extent:.9g}" zfar="{far_m / extent:.9g}"/>',
         "  </visual>",
         "  <worldbody>",
