@@ -565,6 +565,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "validation | tiny, in learner/suites/) or a suite TOML file")
     p.add_argument("--split", choices=("validation", "test"), default=None,
                    help="--suite: run the suite's validation_seed or test_seed (default test)")
+    p.add_argument("--scenes", default=None, metavar="LABEL,LABEL",
+                   help="--suite: evaluate only these scenes (comma-separated labels)")
     p.add_argument("--episodes", type=int, default=None,
                    help="episodes to run (default 100; with --suite, each scene's own)")
     p.add_argument("--jitter", action=argparse.BooleanOptionalAction, default=None,
@@ -607,6 +609,9 @@ def _check_cli(args: argparse.Namespace) -> None:
     elif args.split is not None:
         raise EvaluationError(f"--split {args.split} needs --suite (a suite names its "
                               "validation and test seeds)")
+    elif args.scenes is not None:
+        raise EvaluationError(f"--scenes {args.scenes} needs --suite (it picks a suite's "
+                              "scenes by label)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -638,6 +643,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.policy, args.suite, split=args.split or "test", seed=args.seed,
                 episodes=args.episodes, max_steps=args.max_steps, envs=args.envs,
                 deterministic=args.deterministic, plot_dir=args.plot_dir,
+                scenes=args.scenes.split(",") if args.scenes else None,
                 progress=progress if bar is not None else None)
         else:
             report = evaluate(

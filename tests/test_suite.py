@@ -191,6 +191,8 @@ def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
     (["--suite", "tiny", "--scenario", "square"], ["--scenario", "--suite"]),
     (["--suite", "tiny", "--split", "test", "--seed", "3"], ["--split", "--seed"]),
     (["--split", "validation"], ["--split", "--suite"]),
+    (["--scenario", "swap", "--scenes", "swap"], ["--scenes", "--suite"]),
+    (["--suite", "tiny", "--scenes", "square,nope"], ["nope", "square", "swap"]),
 ])
 def test_suite_option_conflicts_exit_2(argv, words, capsys):
     assert main(["--policy", "straight", *argv]) == 2
@@ -275,3 +277,10 @@ class _NoWorker:
 
     def close(self) -> None:
         pass
+
+
+def test_cli_scenes_picks_labels(tmp_path):
+    out = tmp_path / "two.json"
+    assert main(["--policy", "straight", "--suite", "tiny", "--scenes", "swap", "--episodes",
+                 "1", "--max-steps", "20", "--quiet", "--json", str(out)]) == 0
+    assert list(json.loads(out.read_text())["scenes"]) == ["swap"]
