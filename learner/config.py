@@ -209,7 +209,10 @@ class RunConfig:
                                lo=0, hi=10**7)
     address: str | None = _f(None, "Ray address; 'none' = embedded local Ray, 'auto' or "
                              "HOST:PORT joins a cluster", "str", optional=True)
-    mujoco_gl: str = _f("egl", "MUJOCO_GL of the rollout actors", "str", choices=GL_BACKENDS)
+    mujoco_gl: str | None = _f(None, "MUJOCO_GL of the learner and the rollout actors; 'none' "
+                               "= the user's MUJOCO_GL, else envsim's choice (egl, or osmesa "
+                               "when no EGL library loads)", "str", choices=GL_BACKENDS,
+                               optional=True)
     learner_threads: int = _f(0, "torch CPU threads of the learner; 0 = torch default", "int",
                               lo=0, hi=1024)
     eval_every: int = _f(0, "validate every N updates on eval_suite's validation seeds "

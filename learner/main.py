@@ -145,7 +145,8 @@ def validate(argv: list[str] | None = None):
     if cfg.rollout.sync and cfg.rollout.inflight_per_actor != 1:
         raise C.ConfigError("rollout.inflight_per_actor must be 1 with rollout.sync = true "
                             f"(got {cfg.rollout.inflight_per_actor})")
-    os.environ.setdefault("MUJOCO_GL", cfg.run.mujoco_gl)  # before envsim imports mujoco
+    if cfg.run.mujoco_gl is not None:  # an explicit choice wins; else the user's or envsim's
+        os.environ["MUJOCO_GL"] = cfg.run.mujoco_gl  # (before envsim imports mujoco)
     env_cfg, spec = C.build_env(cfg.env)
     if cfg.run.eval_every:
         from learner.evaluate import EvaluationError
@@ -181,7 +182,10 @@ def actor_env_vars(cfg: C.TrainConfig) -> dict[str, str]:
     """Environment of the rollout actor processes."""
     root = str(Path(__file__).resolve().parent.parent)
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
-    return {"MUJOCO_GL": cfg.run.mujoco_gl, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+    import envsim  # noqa: F401  (has chosen MUJOCO_GL when neither the user nor cfg did)
+
+    gl = cfg.run.mujoco_gl or os.environ.get("MUJOCO_GL") or "egl"
+    return {"MUJOCO_GL": gl, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
             "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
 
 

@@ -159,3 +159,18 @@ def test_parse_assignment_shapes():
         "run": {"address": "127.0.0.1:6379"}}
     with pytest.raises(C.ConfigError, match="SECTION.KEY=VALUE"):
         C.parse_assignment("lr=1")
+
+
+def test_actors_inherit_the_users_mujoco_gl_unless_the_config_names_one(monkeypatch):
+    from learner.main import actor_env_vars
+
+    d = C.default()
+    assert d.run.mujoco_gl is None and C.paper().run.mujoco_gl is None
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert actor_env_vars(d)["MUJOCO_GL"] == "osmesa"  # the user's choice reaches the actors
+    explicit = C.apply(d, C.parse_assignment("run.mujoco_gl=egl"))
+    assert actor_env_vars(explicit)["MUJOCO_GL"] == "egl"
+    again = C.loads(C.dumps(d))  # a saved config keeps it unset ("none")
+    assert again.run.mujoco_gl is None
+    with pytest.raises(C.ConfigError, match="run.mujoco_gl"):
+        C.apply(d, C.parse_assignment("run.mujoco_gl=vulkan"))
