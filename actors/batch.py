@@ -44,6 +44,22 @@ MAX_AGENTS = 1024
 MAX_SLOTS = 65_536  # slots travel as uint16
 MAX_WIRE_BYTES = 1 << 30
 MAX_ABS_ID = 1 << 62
+# Physical bounds of every float array (generous multiples of the env's own limits: speeds of
+# at most 1 m/s and pi/2 rad/s, arenas of at most 100 m with robots parked outside, rewards of
+# +-15 per step, log-probabilities of a 2-D Gaussian with log-std in [-10, 2]). Finite values
+# outside them are poison (a row with logp = -200 or a reward of 3e38 turns the weights into
+# NaN in one update), so the decoder rejects them like any other malformed batch.
+FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
+    "velocity": (-10.0, 10.0), "boot_velocity": (-10.0, 10.0),
+    "goal": (-1e4, 1e4), "boot_goal": (-1e4, 1e4),
+    "pose": (-1e5, 1e5),
+    "action": (-100.0, 100.0),
+    "logp": (-60.0, 30.0),
+    "value": (-1e4, 1e4), "boot_value": (-1e4, 1e4),
+    "reward": (-1e4, 1e4),
+    "ep_return": (-1e7, 1e7),
+    "ep_mean_speed": (-10.0, 10.0),
+}
 
 HEADER_INTS = ("actor_id", "policy_version", "n_agents", "envs", "height", "width", "history")
 HEADER_KEYS = frozenset(("schema", "version", "counts", *HEADER_INTS))
@@ -406,8 +422,15 @@ def _check_semantics(b: TrajectoryBatch) -> None:
     """Values and cross-array consistency (run by both validate() and from_bytes())."""
     for name, (dtype, _) in ARRAYS.items():
         arr = getattr(b, name)
-        if dtype == "<f4" and arr.size and not np.isfinite(arr).all():
-            raise BatchFormatError(f"array {name!r} holds NaN or inf; only finite values allowed")
+        if dtype == "<f4" and arr.size:
+            if not np.isfinite(arr).all():
+                raise BatchFormatError(
+                    f"array {name!r} holds NaN or inf; only finite values allowed")
+            lo, hi = FLOAT_BOUNDS[name]
+            if arr.min() < lo or arr.max() > hi:
+                raise BatchFormatError(
+                    f"array {name!r} holds values in [{arr.min():.4g}, {arr.max():.4g}]; "
+                    f"allowed [{lo:g}, {hi:g}] (physical bounds of the env)")
         if dtype == "|b1" and arr.size and arr.view(np.uint8).max() > 1:
             raise BatchFormatError(f"array {name!r} is bool but holds values other than 0 and 1")
     slots = b.envs * b.n_agents

@@ -114,6 +114,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     missing = [k for k in REQUIRED if k not in state]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}")
+    net = state["learner"].get("net") if isinstance(state["learner"], dict) else None
+    if isinstance(net, dict):
+        bad = [k for k, v in net.items()
+               if isinstance(v, torch.Tensor) and v.is_floating_point()
+               and not torch.isfinite(v).all()]
+        if bad:
+            raise CheckpointError(f"checkpoint {str(path)!r} holds NaN or inf weights in "
+                                  f"{bad[:3]}; it cannot be evaluated or resumed from")
     return state
 
 

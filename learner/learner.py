@@ -13,6 +13,7 @@ clipping, and the diagnostics logged under ``losses/``.
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -68,8 +69,12 @@ class Learner:
 
     # ------------------------------------------------------------------ update
 
-    def train(self, batches: list) -> dict[str, float]:
+    def train(self, batches: list) -> dict[str, Any]:
         """One PPO update on decoded ``TrajectoryBatch``es; bumps :attr:`version`.
+
+        When a minibatch's loss or gradient norm, or the weights after a step, are not finite,
+        the whole update is undone (weights and optimiser restored, version unchanged) and
+        the result is ``{"skipped": reason, ...}`` instead.
 
         Returns the diagnostics: ``losses/*`` (policy, value, entropy, approx_kl,
         old_approx_kl, clipfrac, explained_variance, grad_norm), ``policy/*`` (std), the policy
@@ -86,6 +91,10 @@ class Learner:
 
         data = self._to_device(s)
         n = s.n
+        # Restored if any minibatch's loss or gradient is not finite: such an update is
+        # skipped whole, and non-finite weights never leave the learner.
+        snapshot = copy.deepcopy((self.net.state_dict(), self.optimizer.state_dict()))
+        skipped: str | None = None
         mb_parts = min(cfg.minibatches, n)
         sums: dict[str, float] = {}
         count = 0
@@ -99,10 +108,22 @@ class Learner:
             for mb in torch.tensor_split(perm, mb_parts):
                 mb = mb.to(self.device)
                 stats = self._minibatch_step(data, mb)
+                if isinstance(stats, str):
+                    skipped = stats
+                    break
                 epoch_kl.append(stats["losses/approx_kl"])
                 for k, v in stats.items():
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1
+            if skipped is None and not all(torch.isfinite(p).all() for p in
+                                           self.net.parameters()):
+                skipped = "non-finite weights after an optimiser step"
+            if skipped is not None:
+                self.net.load_state_dict(snapshot[0])
+                self.optimizer.load_state_dict(snapshot[1])
+                return {"skipped": skipped, "learner/update_s": time.perf_counter() - t0,
+                        "policy_lag_mean": float(lag.mean()),
+                        "policy_lag_max": float(lag.max())}
             approx_kl = float(np.mean(epoch_kl))
             # Early stop on KL (CleanRL's target_kl, checked after each epoch).
             if cfg.target_kl is not None and approx_kl > cfg.target_kl:
@@ -147,7 +168,10 @@ class Learner:
             "logp": t(s.logp), "advantages": adv, "returns": t(s.returns),
         }
 
-    def _minibatch_step(self, d: dict[str, torch.Tensor], mb: torch.Tensor) -> dict[str, float]:
+    def _minibatch_step(self, d: dict[str, torch.Tensor],
+                        mb: torch.Tensor) -> dict[str, float] | str:
+        """One gradient step; the reason instead when the loss or gradient is not finite
+        (no step is taken then)."""
         cfg = self.cfg
         depth_m = d["frames_m"][d["history_index"][mb]]  # (M, history, H, W), gathered here
         new_logp, ent, new_value = self.net.evaluate_actions(
@@ -165,6 +189,10 @@ class Learner:
         # Global gradient clipping (37 details, core detail 11); inf only measures the norm.
         max_norm = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
         grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), max_norm)
+        if not torch.isfinite(loss) or not torch.isfinite(grad_norm):
+            self.optimizer.zero_grad(set_to_none=True)
+            return (f"non-finite loss ({loss.item():.4g}) or gradient norm "
+                    f"({float(grad_norm):.4g})")
         self.optimizer.step()
         with torch.no_grad():
             old_kl = (-logratio).mean()  # the naive estimator, logged next to the unbiased one

@@ -38,7 +38,7 @@ from learner.validation import Validator
 
 MAX_CONSECUTIVE_FAILURES = 5  # per actor, calls that raised (not deaths) before we give up
 COUNTERS = ("update", "batches", "bad_batches", "stale_batches", "actor_restarts",
-            "actor_errors", "wire_bytes", "wire_rows", "episodes")
+            "actor_errors", "wire_bytes", "wire_rows", "episodes", "skipped_updates")
 
 
 class Trainer:
@@ -75,6 +75,7 @@ class Trainer:
         self.stage = 0
         self._last_eval_success: float | None = None
         self.validator = validator
+        self._skip_reason: str | None = None
 
     # ------------------------------------------------------------------ state
 
@@ -231,6 +232,13 @@ class Trainer:
         t0 = time.perf_counter()
         m = self.learner.train(buffer)
         self._times["update_s"] += time.perf_counter() - t0
+        if "skipped" in m:
+            # Nothing was applied: the weights, version and published copy stay as they were.
+            c["skipped_updates"] += 1
+            self._skip_reason = m["skipped"]
+            self.display.message(f"[warn] update skipped ({m['skipped']}); its "
+                                 f"{sum(b.n_rows for b in buffer)} rows are dropped")
+            return
         c["update"] += 1
         self._publish()
         self.last_batches = buffer
@@ -251,6 +259,8 @@ class Trainer:
             "stale_batches": c["stale_batches"],
             "actor_restarts": c["actor_restarts"],
             "actor_errors": c["actor_errors"],
+            "skipped_updates": c["skipped_updates"],
+            **({"skipped_reason": self._skip_reason} if self._skip_reason else {}),
             "wall_s": self._wall_now(),
             **m,
             **{f"time/{k}": v for k, v in self._times.items()},
