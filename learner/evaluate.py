@@ -183,12 +183,20 @@ def resolve_scenario(scenario: Any, n_robots: int | None = None, jitter: bool | 
     - a scene family (``swap``, ``bottleneck``, ``corridor``, ``crossing``: drawn anew every
       episode with the family's default parameter ranges) or a built-in mix (``generalist``);
     - a TOML path (a fixed scene, or a mix when it has ``[[scene]]`` entries);
-    - a ready :class:`envsim.ScenarioSpec` or :class:`envsim.SceneMix`.
+    - a ready :class:`envsim.ScenarioSpec` or :class:`envsim.SceneMix`;
+    - a curriculum (name, TOML or :class:`envsim.Curriculum`): its last stage.
 
     ``base_kwargs`` are the generator options a checkpoint was trained with; ``n_robots`` and
     ``jitter`` override them (built-in scenarios only).
     """
-    if isinstance(scenario, envsim.ScenarioSpec | envsim.SceneMix):
+    src = _resolve_source(scenario, n_robots, jitter, base_kwargs)
+    # A curriculum is evaluated on its last stage: the distribution training ends in.
+    return src.stages[-1].source if isinstance(src, envsim.Curriculum) else src
+
+
+def _resolve_source(scenario: Any, n_robots: int | None, jitter: bool | None,
+                    base_kwargs: dict[str, Any] | None) -> Any:
+    if isinstance(scenario, envsim.ScenarioSpec | envsim.SceneMix | envsim.Curriculum):
         if n_robots is not None or jitter is not None:
             raise EvaluationError("--n-robots / --jitter need a built-in scenario name, not a "
                                   f"ready {type(scenario).__name__}")

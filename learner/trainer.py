@@ -277,10 +277,13 @@ class Trainer:
 
     def _validation(self, update: int) -> dict[str, Any]:
         """Numbers of a finished validation, and a new one when it is due. The last update
-        of a run is always validated and waited for, so its row holds the final numbers."""
+        of a run (of at least ``eval_every`` updates) is always validated and waited for, so
+        its row holds the final numbers."""
         v = self.validator
-        # (a stop signal skips it: whoever sends SIGTERM wants the run to end now)
-        final = self.learner.agent_steps >= self.cfg.run.total_steps
+        # (a stop signal skips it: whoever sends SIGTERM wants the run to end now; so does a
+        # run shorter than one validation interval, e.g. a smoke run)
+        final = (self.learner.agent_steps >= self.cfg.run.total_steps
+                 and update >= v.every)
         out = v.poll(wait_s=900.0 if final else 0.0)
         if v.due(update) or final:
             # A copy: the live optimiser and (on CPU) net tensors change while it runs.

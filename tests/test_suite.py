@@ -242,7 +242,8 @@ def test_run_suite_takes_a_policy_net_with_its_env_config(two):
 
 
 def test_checkpoint_of_a_mix_run_evaluates_on_its_mix_and_on_a_suite(tmp_path, two):
-    # The default preset trains on the generalist mix: evaluate() defaults to it, and
+    # The default preset trains a curriculum ending in the generalist mix: evaluate()
+    # defaults to that last stage, and
     # run_suite() loads the checkpoint once and uses its camera on every scene.
     from learner import config as C
     from learner.collect import SerialCollector
@@ -255,7 +256,8 @@ def test_checkpoint_of_a_mix_run_evaluates_on_its_mix_and_on_a_suite(tmp_path, t
                                 "rollout": {"actors": 0},
                                 "env": {"camera": {"max_range_m": 3.0}}})
     env_cfg, source = C.build_env(cfg.env)
-    assert isinstance(source, envsim.SceneMix)
+    assert isinstance(source, envsim.Curriculum)
+    assert isinstance(source.stages[-1].source, envsim.SceneMix)
     run = RunDir(tmp_path / "run")
     run.create(cfg)
     learner = Learner(env_cfg.camera.spec, cfg.ppo, seed=0)
@@ -264,7 +266,7 @@ def test_checkpoint_of_a_mix_run_evaluates_on_its_mix_and_on_a_suite(tmp_path, t
 
     r = evaluate(str(run.path), None, 2, max_steps=4, seed=5)
     check_report(r)
-    assert r["scenario"] == cfg.env.scenario and r["source"] == "mix"
+    assert r["scenario"] == "generalist" and r["source"] == "mix"
     s = run_suite(str(run.path), two, episodes=1, max_steps=3)
     assert s["policy_kind"] == "network" and s["checkpoint_update"] == 0
     for rep in s["scenes"].values():
