@@ -126,6 +126,8 @@ def eval_table(eval_dir: Path) -> str:
              "mean speed m/s | min separation m |", "|---|---|---|---|---|---|---|---|---|"]
     for f in sorted(eval_dir.glob("*.json")):
         d = json.loads(f.read_text())
+        if "scenes" in d:  # a suite report: see suite_table()
+            continue
         scen = d["scenario"] + (f" ({d['n_robots']} robots)" if d.get("n_robots") else "")
         lines.append(
             f"| {d['policy']} | {scen} | {d['episodes']} | {d['success_rate']:.3f} | "
@@ -159,7 +161,7 @@ def main() -> None:
               for k, v in (item.split("=", 1) for item in args.sweep)}
     if sweeps:
         sweep_plot(sweeps, out)
-    if not load:
+    if not load and not sweeps:
         print(eval_table(Path(args.eval)))
 
 
