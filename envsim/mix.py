@@ -42,6 +42,7 @@ from envsim.scenario import (
     ScenarioSpec,
     build_scenario,
     load_scenario,
+    read_toml,
     scenario_from_dict,
 )
 
@@ -239,12 +240,7 @@ def load_curriculum(path: str | Path) -> Curriculum:
     """Load a :class:`Curriculum` from TOML (format in its docstring); each stage's
     ``scenario`` is resolved by :func:`build_source`, relative paths against this file."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"curriculum file {str(path)!r} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ScenarioError(f"curriculum file {str(path)!r} is not valid TOML: {e}") from None
+    raw = read_toml(path, "curriculum")
     extra = set(raw) - {"name", "stage"}
     if extra or not isinstance(raw.get("stage"), list):
         raise ScenarioError(f"{path}: a curriculum has name and [[stage]] tables; got "
@@ -286,12 +282,7 @@ def load_curriculum(path: str | Path) -> Curriculum:
 def load_mix(path: str | Path) -> SceneMix:
     """Load a :class:`SceneMix` from TOML (format in the module docstring)."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"mix file {str(path)!r} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ScenarioError(f"mix file {str(path)!r} is not valid TOML: {e}") from None
+    raw = read_toml(path, "mix")
     return mix_from_dict(raw, source=str(path), base_dir=path.parent)
 
 

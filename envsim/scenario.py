@@ -198,16 +198,21 @@ def build_scenario(name_or_path: str | Path | ScenarioSpec, **kwargs: Any) -> Sc
 # --------------------------------------------------------------------------- TOML
 
 
-def load_scenario(path: str | Path) -> ScenarioSpec:
-    """Load a :class:`ScenarioSpec` from a TOML file (format in the README)."""
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Parse the TOML file ``path``; a missing, non-UTF-8 or malformed file raises
+    :class:`ScenarioError` naming it as ``what`` (scenario, mix, curriculum)."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {e}") from None
-    return scenario_from_dict(raw, source=str(path))
+        raise ScenarioError(f"{what} file {str(path)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{what} file {str(path)!r} is not valid TOML: {e}") from None
+
+
+def load_scenario(path: str | Path) -> ScenarioSpec:
+    """Load a :class:`ScenarioSpec` from a TOML file (format in the README)."""
+    return scenario_from_dict(read_toml(path, "scenario"), source=str(path))
 
 
 def dump_scenario(spec: ScenarioSpec, path: str | Path | None = None) -> str:

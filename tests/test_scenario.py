@@ -149,3 +149,11 @@ def test_impossible_random_layout_fails_at_load_naming_the_fields():
         envsim.ScenarioSpec("r", (), 10.0, random=envsim.RandomLayout(64, 1.5, 1.0))
     ok = envsim.ScenarioSpec("r", (), 10.0, random=envsim.RandomLayout(30, 1.0, 1.0))
     assert len(ok.sample(np.random.default_rng(0))[0]) == 30
+
+
+def test_non_utf8_scene_and_mix_files_give_a_clear_error(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_bytes(b"name = \"\xff\xfe\"\n")
+    for load in (envsim.load_scenario, envsim.load_mix, envsim.load_curriculum):
+        with pytest.raises(envsim.ScenarioError, match="is not valid TOML"):
+            load(p)
