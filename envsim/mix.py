@@ -157,7 +157,7 @@ class Curriculum:
 
     @property
     def max_robots(self) -> int:
-        return max(_max_robots(st.source) for st in self.stages)
+        return max(capacity(st.source) for st in self.stages)
 
     @property
     def max_arena_side_m(self) -> float:
@@ -174,8 +174,9 @@ class Curriculum:
             success >= st.until_success
 
 
-def _max_robots(src: ScenarioSpec | SceneMix) -> int:
-    return src.max_robots if isinstance(src, SceneMix) else src.n_robots
+def capacity(src: ScenarioSpec | SceneMix | Curriculum) -> int:
+    """The most robots ``src`` can place in one episode (what an env must have room for)."""
+    return src.n_robots if isinstance(src, ScenarioSpec) else src.max_robots
 
 
 def _max_arena(src: ScenarioSpec | SceneMix) -> float:

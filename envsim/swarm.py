@@ -23,7 +23,7 @@ import numpy as np
 from envsim import constants as C
 from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
-from envsim.mix import Curriculum, SceneMix, build_source
+from envsim.mix import Curriculum, SceneMix, build_source, capacity
 from envsim.reward import TERMS, RewardConfig, reward_terms
 from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
@@ -140,8 +140,7 @@ class SwarmEnv:
         source = build_source(scenario, **scenario_kwargs)
         # A mix may give each episode another robot count: the model has room for the most.
         # A curriculum starts in its first stage, with room for the most robots of any stage.
-        self.n_agents = source.n_robots if isinstance(source, ScenarioSpec) else \
-            source.max_robots
+        self.n_agents = capacity(source)
         self.source: ScenarioSpec | SceneMix = (
             source.stages[0].source if isinstance(source, Curriculum) else source)
         mix = isinstance(self.source, SceneMix)
@@ -198,7 +197,7 @@ class SwarmEnv:
     def set_source(self, source: ScenarioSpec | SceneMix) -> None:
         """Draw the next episodes from ``source`` (a curriculum's next stage); it takes effect
         at the next :meth:`reset` and must fit the model's ``n_agents`` robots."""
-        n = source.n_robots if isinstance(source, ScenarioSpec) else source.max_robots
+        n = capacity(source)
         if n > self.n_agents:
             raise ValueError(f"source {getattr(source, 'name', source)!r} needs {n} robots; "
                              f"this env has room for {self.n_agents}")
