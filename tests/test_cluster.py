@@ -439,6 +439,9 @@ def test_inflight_bounded_and_memory_flat_over_hundreds_of_batches(tmp_path):
     with learner_cli("--actors", str(n_actors), "--fragment-steps", "4",
                      "--update-agent-steps", "128", "--total-steps", str(16 * target_batches),
                      "--checkpoint-every", "1000", "--set", "env.collision_ends=episode",
+                     # the 4-robot square: the default curriculum's scenes have 2-12 robots,
+                     # which would break the 16-rows-per-batch count above
+                     "--set", 'env.scenario="square"',
                      "--set", f"rollout.inflight_per_actor={inflight}",
                      "--run-dir", str(run_dir), *SMALL, log=log) as learner:
         raylet = learner.wait_for("the raylet", lambda: raylet_of(learner.pid))
