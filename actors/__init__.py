@@ -7,11 +7,18 @@ imports it when it is constructed.
 
 from actors.batch import BatchFormatError, TrajectoryBatch
 from actors.history import gather_history, history_index, rebuild_history
-from actors.policy import PolicyConfig, PolicyNet, load_numpy_state_dict, state_dict_to_numpy
+from actors.policy import (
+    FrameFeatureCache,
+    PolicyConfig,
+    PolicyNet,
+    load_numpy_state_dict,
+    state_dict_to_numpy,
+)
 from actors.worker import RolloutWorker
 
 __all__ = [
     "BatchFormatError",
+    "FrameFeatureCache",
     "PolicyConfig",
     "PolicyNet",
     "RolloutWorker",

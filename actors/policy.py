@@ -8,6 +8,18 @@ We add a value head on the same merged features (one forward pass gives action a
 is what a CPU rollout actor wants) and a state-independent log-std, either learned (default) or
 a fixed buffer (the paper's sigma = 0.1: ``learn_std=False, init_log_std=math.log(0.1)``).
 
+Two depth encoders (``encoder``):
+
+- ``"stacked"`` (the paper's): the ``history`` frames are the input channels of one conv
+  stack (32/64/64 filters, 8/4, 4/2, 3/1) and a 256-unit layer. Every frame goes through the
+  first convolution ``history`` times, once per sample whose history holds it.
+- ``"per_frame"``: one small conv stack (16/32/32 filters, same kernels) encodes each frame
+  on its own to ``frame_features`` numbers, and an MLP fuses the last ``history`` feature
+  vectors (newest last) into the same 256 units. A frame is encoded once: a rollout actor
+  keeps each robot's last ``history`` feature vectors (:class:`FrameFeatureCache`) and
+  encodes only the new frame per step, and the learner encodes each distinct frame of a
+  minibatch once and shares its features among the samples whose history holds it.
+
 Inputs:
 
 - depth: ``history`` frames in metres as channels (newest last), scaled by
@@ -25,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Protocol
 
 import numpy as np
@@ -38,6 +50,8 @@ LINEAR_MAX = 1.0  # m/s, the paper's bound
 GOAL_SCALE_M = 10.0  # the default arena side; goal distances become O(1)
 DEFAULT_INIT_LOG_STD = -1.0  # sigma ~ 0.37 at the start of learning; the paper fixes 0.1
 MIN_SIDE_PX = 36  # the smallest image the 8/4, 4/2, 3/1 conv stack accepts
+ENCODERS = ("stacked", "per_frame")
+DEFAULT_FRAME_FEATURES = 64
 
 
 class DepthSpecLike(Protocol):
@@ -55,10 +69,14 @@ class PolicyConfig:
 
     ``learn_std``: a learned state-independent log-std (default) or a fixed buffer.
     ``init_log_std``: its starting (or fixed) value; the paper preset uses log(0.1).
+    ``encoder``: ``"stacked"`` (the paper's network) or ``"per_frame"``.
+    ``frame_features``: features per frame of the per-frame encoder.
     """
 
     learn_std: bool = True
     init_log_std: float = DEFAULT_INIT_LOG_STD
+    encoder: str = "stacked"
+    frame_features: int = DEFAULT_FRAME_FEATURES
 
     @classmethod
     def from_any(cls, cfg: PolicyConfig | Mapping[str, Any] | None) -> PolicyConfig:
@@ -67,12 +85,18 @@ class PolicyConfig:
             return cls()
         if isinstance(cfg, PolicyConfig):
             return cfg
-        unknown = set(cfg) - {"learn_std", "init_log_std"}
+        allowed = {f.name for f in fields(cls)}
+        unknown = set(cfg) - allowed
         if unknown:
             raise ValueError(
-                f"unknown policy option(s) {sorted(unknown)}; allowed: learn_std, init_log_std"
+                f"unknown policy option(s) {sorted(unknown)}; allowed: {', '.join(sorted(allowed))}"
             )
         return cls(**dict(cfg))
+
+    def build(self, depth_spec: DepthSpecLike) -> PolicyNet:
+        """The :class:`PolicyNet` these options describe for ``depth_spec``."""
+        return PolicyNet(depth_spec, learn_std=self.learn_std, init_log_std=self.init_log_std,
+                         encoder=self.encoder, frame_features=self.frame_features)
 
 
 def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias_const: float = 0.0):
@@ -82,6 +106,20 @@ def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias_const: float 
     return layer
 
 
+def _conv_stack(in_channels: int, widths: tuple[int, int, int]) -> nn.Sequential:
+    """Conv 8/4, 4/2, 3/1 with ReLUs, flattened (the Atari stack Long et al. and the paper use)."""
+    a, b, c = widths
+    return nn.Sequential(
+        layer_init(nn.Conv2d(in_channels, a, 8, stride=4)),
+        nn.ReLU(),
+        layer_init(nn.Conv2d(a, b, 4, stride=2)),
+        nn.ReLU(),
+        layer_init(nn.Conv2d(b, c, 3, stride=1)),
+        nn.ReLU(),
+        nn.Flatten(),
+    )
+
+
 class PolicyNet(nn.Module):
     """Gaussian policy and value function over (depth history, velocity, goal).
 
@@ -89,6 +127,8 @@ class PolicyNet(nn.Module):
         depth_spec: the env's depth spec (``width``, ``height``, ``history``, ``max_range_m``).
         learn_std: learn the log-std (a parameter) or keep it fixed (a buffer).
         init_log_std: initial (or fixed) log-std, the same for both action dimensions.
+        encoder: ``"stacked"`` (frames as channels, the paper's) or ``"per_frame"``.
+        frame_features: per-frame feature size of the ``per_frame`` encoder.
     """
 
     def __init__(
@@ -96,31 +136,42 @@ class PolicyNet(nn.Module):
         depth_spec: DepthSpecLike,
         learn_std: bool = True,
         init_log_std: float = DEFAULT_INIT_LOG_STD,
+        encoder: str = "stacked",
+        frame_features: int = DEFAULT_FRAME_FEATURES,
     ):
         super().__init__()
         if not math.isfinite(init_log_std) or not -20.0 <= init_log_std <= 2.0:
             raise ValueError(f"init_log_std={init_log_std!r}; allowed finite values in [-20, 2]")
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder={encoder!r}; allowed: {' | '.join(ENCODERS)}")
+        if isinstance(frame_features, bool) or not isinstance(frame_features, int) or not (
+                1 <= frame_features <= 4096):
+            raise ValueError(f"frame_features={frame_features!r}; allowed integers 1..4096")
         self.height, self.width = int(depth_spec.height), int(depth_spec.width)
         self.history = int(depth_spec.history)
         self.max_range_m = float(depth_spec.max_range_m)
         self.learn_std = bool(learn_std)
+        self.encoder = encoder
+        self.frame_features = int(frame_features) if encoder == "per_frame" else 0
         if self.height < MIN_SIDE_PX or self.width < MIN_SIDE_PX:
             raise ValueError(
                 f"depth image {self.width}x{self.height} is too small for the conv head; "
                 f"width and height must be >= {MIN_SIDE_PX} px"
             )
-        self.conv = nn.Sequential(
-            layer_init(nn.Conv2d(self.history, 32, 8, stride=4)),
-            nn.ReLU(),
-            layer_init(nn.Conv2d(32, 64, 4, stride=2)),
-            nn.ReLU(),
-            layer_init(nn.Conv2d(64, 64, 3, stride=1)),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        with torch.no_grad():
-            n_flat = self.conv(torch.zeros(1, self.history, self.height, self.width)).shape[1]
-        self.conv_fc = nn.Sequential(layer_init(nn.Linear(n_flat, 256)), nn.ReLU())
+        if encoder == "stacked":
+            self.conv = _conv_stack(self.history, (32, 64, 64))
+            with torch.no_grad():
+                n_flat = self.conv(torch.zeros(1, self.history, self.height, self.width)).shape[1]
+            self.conv_fc = nn.Sequential(layer_init(nn.Linear(n_flat, 256)), nn.ReLU())
+        else:
+            self.conv = _conv_stack(1, (16, 32, 32))
+            with torch.no_grad():
+                n_flat = self.conv(torch.zeros(1, 1, self.height, self.width)).shape[1]
+            self.frame_fc = nn.Sequential(layer_init(nn.Linear(n_flat, frame_features)),
+                                          nn.ReLU())
+            # The fusion: an MLP over the history's feature vectors, newest last.
+            self.conv_fc = nn.Sequential(
+                layer_init(nn.Linear(self.history * frame_features, 256)), nn.ReLU())
         self.state_fc = nn.Sequential(  # [lin, ang] velocity + [dist, sin, cos] goal
             layer_init(nn.Linear(5, 64)),
             nn.ReLU(),
@@ -136,15 +187,48 @@ class PolicyNet(nn.Module):
         else:
             self.register_buffer("log_std", log_std)
 
-    def features(self, depth_m: torch.Tensor, velocity: torch.Tensor, goal: torch.Tensor):
-        """Merged (B, 256) features; inputs as in :meth:`forward`."""
+    @property
+    def per_frame(self) -> bool:
+        return self.encoder == "per_frame"
+
+    def encode_frames(self, frames_m: torch.Tensor) -> torch.Tensor:
+        """``(F, H, W)`` depth frames in metres -> ``(F, frame_features)`` (per-frame encoder)."""
+        if not self.per_frame:
+            raise ValueError("encode_frames() needs encoder='per_frame'; this net is stacked")
+        if frames_m.ndim != 3 or tuple(frames_m.shape[1:]) != (self.height, self.width):
+            raise ValueError(f"frames_m must have shape (F, {self.height}, {self.width}); "
+                             f"got {tuple(frames_m.shape)}")
+        x = (frames_m * (1.0 / self.max_range_m)).unsqueeze(1)
+        return self.frame_fc(self.conv(x))
+
+    def depth_features(self, depth_m: torch.Tensor | None,
+                       frame_features: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 256) features of depth histories ``(B, history, H, W)`` metres, or (per-frame
+        encoder) of their frames' features ``(B, history, frame_features)``."""
+        if frame_features is not None:
+            if not self.per_frame:
+                raise ValueError("frame_features need encoder='per_frame'; this net is stacked")
+            want = (self.history, self.frame_features)
+            if frame_features.ndim != 3 or tuple(frame_features.shape[1:]) != want:
+                raise ValueError(f"frame_features must have shape (B, {want[0]}, {want[1]}); "
+                                 f"got {tuple(frame_features.shape)}")
+            return self.conv_fc(frame_features.flatten(1))
         expected = (self.history, self.height, self.width)
-        if depth_m.ndim != 4 or tuple(depth_m.shape[1:]) != expected:
+        if depth_m is None or depth_m.ndim != 4 or tuple(depth_m.shape[1:]) != expected:
             raise ValueError(
                 f"depth_m must have shape (B, {', '.join(map(str, expected))}); "
-                f"got {tuple(depth_m.shape)}"
+                f"got {None if depth_m is None else tuple(depth_m.shape)}"
             )
-        x = self.conv_fc(self.conv(depth_m * (1.0 / self.max_range_m)))
+        if self.per_frame:
+            b = depth_m.shape[0]
+            f = self.encode_frames(depth_m.reshape(b * self.history, self.height, self.width))
+            return self.conv_fc(f.reshape(b, -1))
+        return self.conv_fc(self.conv(depth_m * (1.0 / self.max_range_m)))
+
+    def features(self, depth_m: torch.Tensor | None, velocity: torch.Tensor,
+                 goal: torch.Tensor, frame_features: torch.Tensor | None = None):
+        """Merged (B, 256) features; inputs as in :meth:`forward`."""
+        x = self.depth_features(depth_m, frame_features)
         state = torch.stack(
             [
                 velocity[:, 0] / LINEAR_MAX,
@@ -157,10 +241,12 @@ class PolicyNet(nn.Module):
         )
         return self.merge(torch.cat([x, self.state_fc(state)], dim=1))
 
-    def forward(self, depth_m: torch.Tensor, velocity: torch.Tensor, goal: torch.Tensor):
+    def forward(self, depth_m: torch.Tensor | None, velocity: torch.Tensor, goal: torch.Tensor,
+                frame_features: torch.Tensor | None = None):
         """``depth_m (B, history, H, W)`` metres, ``velocity (B, 2)``, ``goal (B, 2)`` ->
-        ``(mean (B, 2), log_std (B, 2), value (B,))``."""
-        h = self.features(depth_m, velocity, goal)
+        ``(mean (B, 2), log_std (B, 2), value (B,))``. A per-frame net may be given its
+        frames' ``frame_features (B, history, F)`` instead of ``depth_m`` (pass None)."""
+        h = self.features(depth_m, velocity, goal, frame_features)
         raw = self.mean_head(h)
         mean = torch.stack(
             [torch.sigmoid(raw[:, 0]) * LINEAR_MAX, torch.tanh(raw[:, 1]) * ANGULAR_MAX], dim=1
@@ -168,9 +254,13 @@ class PolicyNet(nn.Module):
         log_std = self.log_std.expand_as(mean)
         return mean, log_std, self.value_head(h).squeeze(-1)
 
-    def distribution(self, depth_m, velocity, goal) -> Normal:
+    def _run(self, depth_m, velocity, goal, frame_features):
+        depth_m, velocity, goal = _tensors(depth_m, velocity, goal)
+        return self(depth_m, velocity, goal, frame_features)
+
+    def distribution(self, depth_m, velocity, goal, *, frame_features=None) -> Normal:
         """The action distribution (a diagonal Normal over [linear, angular])."""
-        mean, log_std, _ = self(*_tensors(depth_m, velocity, goal))
+        mean, log_std, _ = self._run(depth_m, velocity, goal, frame_features)
         return Normal(mean, log_std.exp())
 
     @torch.no_grad()
@@ -181,6 +271,8 @@ class PolicyNet(nn.Module):
         goal,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
+        *,
+        frame_features: torch.Tensor | None = None,
     ):
         """Sample (or take the mean of) an action: ``(action (B, 2), logp (B,), value (B,))``.
 
@@ -188,26 +280,91 @@ class PolicyNet(nn.Module):
         summed over both dimensions. Inputs may be tensors or numpy arrays. ``generator`` makes
         the noise reproducible without touching torch's global RNG.
         """
-        mean, log_std, value = self(*_tensors(depth_m, velocity, goal))
-        dist = Normal(mean, log_std.exp())
+        mean, log_std, value = self._run(depth_m, velocity, goal, frame_features)
         if deterministic:
             action = mean
         else:
             noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-            action = mean + dist.stddev * noise
-        return action, dist.log_prob(action).sum(-1), value
+            action = mean + log_std.exp() * noise
+        return action, gaussian_log_prob(action, mean, log_std).sum(-1), value
 
-    def evaluate_actions(self, depth_m, velocity, goal, action):
+    def evaluate_actions(self, depth_m, velocity, goal, action, *, frame_features=None):
         """``(logp (B,), entropy (B,), value (B,))`` of given actions, with gradients."""
-        mean, log_std, value = self(*_tensors(depth_m, velocity, goal))
-        dist = Normal(mean, log_std.exp())
+        mean, log_std, value = self._run(depth_m, velocity, goal, frame_features)
         action = torch.as_tensor(action, dtype=mean.dtype, device=mean.device)
-        return dist.log_prob(action).sum(-1), dist.entropy().sum(-1), value
+        entropy = (0.5 + _HALF_LOG_2PI + log_std).sum(-1)  # Normal.entropy()
+        return gaussian_log_prob(action, mean, log_std).sum(-1), entropy, value
 
     @torch.no_grad()
-    def value(self, depth_m, velocity, goal) -> torch.Tensor:
+    def value(self, depth_m, velocity, goal, *, frame_features=None) -> torch.Tensor:
         """(B,) state values."""
-        return self(*_tensors(depth_m, velocity, goal))[2]
+        return self._run(depth_m, velocity, goal, frame_features)[2]
+
+
+class FrameFeatureCache:
+    """Each robot's last ``history`` frame features, for a per-frame net acting step by step.
+
+    The twin of the env's depth history: at an episode start the first frame's features fill
+    the whole window (the env repeats the reset frame), then every step shifts the window by
+    one and appends the new frame's. Only the new frame is encoded. After the weights change
+    the cached features are stale: :meth:`refill` re-encodes the robots' depth histories.
+
+    Args:
+        net: a per-frame :class:`PolicyNet` (the features come from its current weights).
+        n_slots: robots tracked (e.g. envs x agents), addressed by slot index.
+    """
+
+    def __init__(self, net: PolicyNet, n_slots: int):
+        if not net.per_frame:
+            raise ValueError("FrameFeatureCache needs a per-frame PolicyNet")
+        self.net = net
+        # numpy: the per-step bookkeeping on a few robots is cheaper there than in torch ops
+        self._features = np.zeros((n_slots, net.history, net.frame_features), np.float32)
+
+    @property
+    def features(self) -> torch.Tensor:
+        """(n_slots, history, F): every slot's window, newest last (a view, not a copy)."""
+        return torch.from_numpy(self._features)
+
+    @torch.no_grad()
+    def refill(self, slots: np.ndarray, histories_m) -> None:
+        """Re-encode the ``(n, history, H, W)`` depth histories (metres) of ``slots`` that
+        the robots are about to act on: their newest frame is the one the next :meth:`push`
+        adds (the window is kept one step back, so that push completes it)."""
+        slots = np.asarray(slots, np.int64)
+        if len(slots) == 0:
+            return
+        (h,) = _tensors(histories_m)
+        n, L = h.shape[:2]
+        f = self.net.encode_frames(h.reshape(n * L, *h.shape[2:])).reshape(n, L, -1).numpy()
+        self._features[slots] = np.concatenate([f[:, :1], f[:, :-1]], axis=1)
+
+    @torch.no_grad()
+    def push(self, slots: np.ndarray, frames_m, restart: np.ndarray) -> torch.Tensor:
+        """Add each slot's newest ``(n, H, W)`` frame (metres); ``restart`` marks slots whose
+        episode starts with this frame. Returns the slots' ``(n, history, F)`` features."""
+        slots = np.asarray(slots, np.int64)
+        restart = np.asarray(restart, bool)
+        (frames,) = _tensors(frames_m)
+        f = self.net.encode_frames(frames).numpy()  # (n, F)
+        new = np.empty((len(slots), *self._features.shape[1:]), np.float32)
+        new[:, :-1] = self._features[slots, 1:]
+        new[:, -1] = f
+        if restart.any():
+            new[restart] = f[restart, None]
+        self._features[slots] = new
+        return torch.from_numpy(new)
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """``Normal(mean, exp(log_std)).log_prob(x)`` per dimension, without building the
+    distribution object (its argument checks cost more than the math at rollout batch
+    sizes); the same formula as torch's."""
+    var = torch.exp(2.0 * log_std)
+    return -((x - mean) ** 2) / (2.0 * var) - log_std - _HALF_LOG_2PI
 
 
 def _tensors(*xs):

@@ -27,7 +27,12 @@ import numpy as np
 import torch
 
 from actors.batch import TrajectoryBatch, needs_bootstrap, slot_first_rows
-from actors.policy import PolicyConfig, PolicyNet, load_numpy_state_dict, state_dict_to_numpy
+from actors.policy import (
+    FrameFeatureCache,
+    PolicyConfig,
+    load_numpy_state_dict,
+    state_dict_to_numpy,
+)
 
 MAX_RESET_ATTEMPTS = 3
 
@@ -95,12 +100,11 @@ class RolloutWorker:
 
         self.policy_config = PolicyConfig.from_any(policy_config)
         torch.manual_seed(self.seed)
-        self.policy = PolicyNet(
-            self.depth_spec,
-            learn_std=self.policy_config.learn_std,
-            init_log_std=self.policy_config.init_log_std,
-        )
+        self.policy = self.policy_config.build(self.depth_spec)
         self.policy.eval()
+        # A per-frame net encodes each robot's new frame once and keeps the last `history`.
+        self._features = (FrameFeatureCache(self.policy, n_envs * self.n_agents)
+                          if self.policy.per_frame else None)
         self.policy_version = -1  # the worker's own random weights until set_weights()
         self._gen = torch.Generator().manual_seed(self.seed + 7919 * (actor_id + 1))
 
@@ -227,6 +231,11 @@ class RolloutWorker:
             for a in range(A)
             if self.envs[e].alive[a] and not self._ep_start[e, a]
         }
+        if self._features is not None:  # the weights may have changed since the last fragment
+            for e in range(E):
+                alive = np.flatnonzero(self.envs[e].alive)
+                self._features.refill(e * A + alive,
+                                      self._envsim.depth_mm_to_m(self._obs[e].depth_mm[alive]))
         boot: dict[tuple[int, int, int], tuple] = {}  # (t, e, a) -> obs after a truncated row
         pending: list[tuple[int, int, int, np.ndarray, np.ndarray, np.ndarray]] = []
         episodes: list[tuple[int, int, float, int, bool, bool, float]] = []  # e, episode id, ...
@@ -238,12 +247,23 @@ class RolloutWorker:
                     self._reset(e)
             live = [np.flatnonzero(self.envs[e].alive) for e in range(E)]
             ti = time.perf_counter()
-            d_mm = np.concatenate([self._obs[e].depth_mm[live[e]] for e in range(E)])
             v_in = np.concatenate([self._obs[e].velocity[live[e]] for e in range(E)])
             g_in = np.concatenate([self._obs[e].goal[live[e]] for e in range(E)])
-            act_t, logp_t, value_t = self.policy.act(
-                self._envsim.depth_mm_to_m(d_mm), v_in, g_in, generator=self._gen
-            )
+            if self._features is None:
+                d_mm = np.concatenate([self._obs[e].depth_mm[live[e]] for e in range(E)])
+                act_t, logp_t, value_t = self.policy.act(
+                    self._envsim.depth_mm_to_m(d_mm), v_in, g_in, generator=self._gen
+                )
+            else:
+                feats = self._features.push(
+                    np.concatenate([e * A + live[e] for e in range(E)]),
+                    self._envsim.depth_mm_to_m(
+                        np.concatenate([self._obs[e].depth_mm[live[e], -1] for e in range(E)])),
+                    np.concatenate([self._ep_start[e, live[e]] for e in range(E)]),
+                )
+                act_t, logp_t, value_t = self.policy.act(
+                    None, v_in, g_in, generator=self._gen, frame_features=feats
+                )
             act_t, logp_t, value_t = act_t.numpy(), logp_t.numpy(), value_t.numpy()
             infer_s += time.perf_counter() - ti
             k = 0

@@ -1,4 +1,5 @@
-"""End-to-end training agent-steps/s: 2 Ray actors against a serial single-process loop.
+"""End-to-end training agent-steps/s: 2 Ray actors against a serial single-process loop, or
+(``--baseline stacked``) the default network against the stacked one.
 
 Both runs go through the real CLI (``python -m learner.main``) with the same envs in total,
 the same fragments, update size, epochs and minibatches; only the collection differs:
@@ -12,7 +13,13 @@ breakdown sums the actors' own timers (``actors.json``: env step = physics + dep
 policy inference) and the learner's (``metrics.jsonl``: PPO update, waiting for batches,
 decoding and weight publishing = transfer).
 
+With ``--baseline stacked`` both runs are the default config with 2 actors (``--actors 2``
+and the preset's envs, fragments, update size, epochs and minibatches unless given); the
+baseline sets ``ppo.encoder = "stacked"`` and ``ppo.segment_steps = 0``, the network and
+minibatches of release 2. Validation is off in both (``run.eval_every = 0``).
+
     python benchmarks/end_to_end.py [--total-steps 1536] [--no-append]
+    python benchmarks/end_to_end.py --baseline stacked --total-steps 20480
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ def run(tag: str, args: list[str], workdir: Path) -> dict:
         "env_s": sum(s["env_s"] for s in stats),
         "render_s": sum(s.get("render_s", 0.0) for s in stats),
         "inference_s": sum(s["inference_s"] for s in stats),
+        "agent_steps_actors": sum(s["agent_steps"] for s in stats),
         "collect_s": sum(s["collect_s"] for s in stats),
         "update_s": last["time/update_s"],
         "wait_s": last["time/wait_s"],
@@ -63,14 +71,23 @@ def run(tag: str, args: list[str], workdir: Path) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--envs-per-actor", type=int, default=1)
-    p.add_argument("--fragment-steps", type=int, default=32)
-    p.add_argument("--update-agent-steps", type=int, default=256)
+    p.add_argument("--baseline", choices=("serial", "stacked"), default="serial",
+                   help="serial: 2 Ray actors vs one in-process loop; stacked: the default "
+                   "network vs the stacked one, both on 2 Ray actors")
+    p.add_argument("--envs-per-actor", type=int, default=None)
+    p.add_argument("--fragment-steps", type=int, default=None)
+    p.add_argument("--update-agent-steps", type=int, default=None)
     p.add_argument("--total-steps", type=int, default=1536)
-    p.add_argument("--epochs", type=int, default=2)
-    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--minibatches", type=int, default=None)
     p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     a = p.parse_args()
+    if a.baseline == "stacked":
+        return compare_encoders(a)
+    for k, v in (("envs_per_actor", 1), ("fragment_steps", 32), ("update_agent_steps", 256),
+                 ("epochs", 2), ("minibatches", 4)):
+        if getattr(a, k) is None:
+            setattr(a, k, v)
     common = ["--fragment-steps", str(a.fragment_steps),
               "--update-agent-steps", str(a.update_agent_steps),
               "--total-steps", str(a.total_steps), "--checkpoint-every", "1000",
@@ -93,12 +110,6 @@ def main() -> None:
               f"{r['bytes_per_step']:.0f} B/agent-step; mean lag {r['lag']:.2f}")
     print(f"ratio ray/serial: {ratio:.2f}")
     if not a.no_append:
-        def breakdown(r: dict) -> str:
-            return (f"env {r['env_s']:.1f} (render {r['render_s']:.1f}) / infer "
-                    f"{r['inference_s']:.1f} / update "
-                    f"{r['update_s']:.1f} / wait {r['wait_s']:.1f} / transfer "
-                    f"{r['transfer_s']:.2f}")
-
         append_row(
             "End-to-end training agent-steps/s (2 Ray actors vs serial loop)",
             ["setup", "ray agent-steps/s", "serial agent-steps/s", "ratio",
@@ -107,6 +118,54 @@ def main() -> None:
              f"update {a.update_agent_steps} x {a.epochs} epochs",
              f"{ray['steady']:.0f}", f"{serial['steady']:.0f}", f"{ratio:.2f}",
              breakdown(ray), breakdown(serial), machine()],
+            ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
+
+
+def breakdown(r: dict) -> str:
+    return (f"env {r['env_s']:.1f} (render {r['render_s']:.1f}) / infer "
+            f"{r['inference_s']:.1f} / update {r['update_s']:.1f} / wait {r['wait_s']:.1f} / "
+            f"transfer {r['transfer_s']:.2f}")
+
+
+def compare_encoders(a: argparse.Namespace) -> None:
+    """The default config's network against the stacked one, both on 2 Ray actors."""
+    args = ["--actors", "2", "--total-steps", str(a.total_steps), "--checkpoint-every", "1000",
+            "--set", "run.eval_every=0"]
+    for flag, v in (("--envs-per-actor", a.envs_per_actor), ("--fragment-steps",
+                    a.fragment_steps), ("--update-agent-steps", a.update_agent_steps)):
+        if v is not None:
+            args += [flag, str(v)]
+    for key, v in (("epochs", a.epochs), ("minibatches", a.minibatches)):
+        if v is not None:
+            args += ["--set", f"ppo.{key}={v}"]
+    stacked_args = [*args, "--set", 'ppo.encoder="stacked"', "--set", "ppo.segment_steps=0"]
+    workdir = Path(tempfile.mkdtemp(prefix="e2e_bench_"))
+    try:
+        default = run("default", args, workdir)
+        stacked = run("stacked", stacked_args, workdir)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    ratio = default["steady"] / stacked["steady"]
+    for tag, r in (("default", default), ("stacked", stacked)):
+        steps = r["agent_steps_actors"]
+        print(f"{tag:>8}: {r['steady']:.0f} agent-steps/s steady ({r['updates']} updates, "
+              f"{r['wall_s']:.1f} s); {breakdown(r)}; actor inference "
+              f"{1e3 * r['inference_s'] / max(steps, 1):.3f} ms/agent-step")
+    infer = ((stacked["inference_s"] / max(stacked["agent_steps_actors"], 1))
+             / (default["inference_s"] / max(default["agent_steps_actors"], 1)))
+    print(f"ratio default/stacked: {ratio:.2f} end to end, {infer:.2f} actor inference")
+    if not a.no_append:
+        append_row(
+            "End-to-end: default network vs stacked (2 Ray actors, default config)",
+            ["setup", "default agent-steps/s", "stacked agent-steps/s", "ratio",
+             "infer ms/agent-step default / stacked (ratio)",
+             "default time s (env (render)/infer/update/wait/transfer)", "stacked time s",
+             "machine"],
+            [f"{a.total_steps} agent-steps", f"{default['steady']:.0f}",
+             f"{stacked['steady']:.0f}", f"{ratio:.2f}",
+             f"{1e3 * default['inference_s'] / default['agent_steps_actors']:.3f} / "
+             f"{1e3 * stacked['inference_s'] / stacked['agent_steps_actors']:.3f} "
+             f"({infer:.2f})", breakdown(default), breakdown(stacked), machine()],
             ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
 
 

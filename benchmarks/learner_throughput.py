@@ -1,14 +1,20 @@
-"""Learner samples/s of one PPO update on CPU, against the same update on one thread.
+"""Learner samples/s of one PPO update on CPU: the default network against the stacked one
+(``--baseline stacked``, the default), or against the same update on one thread.
 
 The batches are real: one fragment is collected from a real in-process ``RolloutWorker`` and
 copied until the update holds ``--samples`` rows (each copy is an independent, valid batch;
 the content does not change the cost of the update). The update is the default preset's
 (minibatches of ``samples / 8``, GAE, clipping, Adam), with ``--epochs`` epochs so the run
 stays short; samples/s counts sample passes (rows x epochs) per wall-clock second, best of
-``--repeats``. The baseline is the identical update with ``torch.set_num_threads(1)``, so the
-ratio is what the learner's intra-op threads buy on this machine.
+``--repeats``.
 
-    python benchmarks/learner_throughput.py [--samples 2048] [--epochs 1] [--no-append]
+- ``--baseline stacked``: the same update with ``ppo.encoder = "stacked"`` and random-row
+  minibatches (``segment_steps = 0``): release 2's network, so the ratio is what the
+  per-frame encoder and segment minibatches buy.
+- ``--baseline 1-thread``: the identical update with ``torch.set_num_threads(1)``, so the
+  ratio is what the learner's intra-op threads buy on this machine.
+
+    python benchmarks/learner_throughput.py [--samples 4096] [--epochs 1] [--no-append]
 """
 
 from __future__ import annotations
@@ -33,9 +39,9 @@ from learner.learner import Learner  # noqa: E402
 # isort: on
 
 
-def make_batches(samples: int) -> list:
+def make_batches(samples: int, fragment_steps: int) -> list:
     threads = torch.get_num_threads()
-    w = RolloutWorker(0, None, "square", n_envs=2, fragment_steps=32, seed=0)
+    w = RolloutWorker(0, None, "square", n_envs=2, fragment_steps=fragment_steps, seed=0)
     torch.set_num_threads(threads)  # the worker pins the process to one thread
     try:
         b = TrajectoryBatch.from_bytes(w.collect_bytes())
@@ -62,7 +68,10 @@ def rate(batches: list, ppo: C.PPOConfig, threads: int, repeats: int) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--samples", type=int, default=2048, help="rows per update")
+    p.add_argument("--baseline", choices=("stacked", "1-thread"), default="stacked")
+    p.add_argument("--samples", type=int, default=4096, help="rows per update")
+    p.add_argument("--fragment-steps", type=int, default=128,
+                   help="steps per copied fragment (the default config's)")
     p.add_argument("--epochs", type=int, default=1, help="epochs per update")
     p.add_argument("--repeats", type=int, default=2, help="updates timed; the best counts")
     p.add_argument("--threads", type=int, default=torch.get_num_threads(),
@@ -70,24 +79,39 @@ def main() -> None:
     p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     args = p.parse_args()
 
-    batches = make_batches(args.samples)
+    batches = make_batches(args.samples, args.fragment_steps)
     n = sum(b.n_rows for b in batches)
     ppo = replace(C.default().ppo, epochs=args.epochs, update_agent_steps=n)
     fast = rate(batches, ppo, args.threads, args.repeats)
-    base = rate(batches, ppo, 1, args.repeats)
+    if args.baseline == "stacked":
+        base = rate(batches, replace(ppo, encoder="stacked", segment_steps=0), args.threads,
+                    args.repeats)
+    else:
+        base = rate(batches, ppo, 1, args.repeats)
     ratio = fast / base
+    what = ("the stacked network" if args.baseline == "stacked" else "1 thread")
     print(f"learner update, {n} samples x {args.epochs} epoch(s), minibatch "
-          f"{n // ppo.minibatches}: {fast:.0f} samples/s with {args.threads} threads, "
-          f"{base:.0f} samples/s with 1 thread; ratio {ratio:.2f}")
+          f"{n // ppo.minibatches}: {fast:.0f} samples/s ({ppo.encoder}, segments "
+          f"{ppo.segment_steps}, {args.threads} threads), {base:.0f} samples/s with {what}; "
+          f"ratio {ratio:.2f}")
     if not args.no_append:
         cmd = "python benchmarks/learner_throughput.py " + " ".join(sys.argv[1:])
-        append_row(
-            "Learner samples/s (default PPO update, CPU)",
-            ["samples x epochs", "minibatch", "threads", "samples/s", "1-thread samples/s",
-             "ratio", "machine"],
-            [f"{n} x {args.epochs}", str(n // ppo.minibatches), str(args.threads),
-             f"{fast:.0f}", f"{base:.0f}", f"{ratio:.2f}", machine()],
-            cmd.strip())
+        if args.baseline == "stacked":
+            append_row(
+                "Learner samples/s: default network vs stacked (PPO update, CPU)",
+                ["samples x epochs", "minibatch", "threads", "default samples/s",
+                 "stacked samples/s", "ratio", "machine"],
+                [f"{n} x {args.epochs}", str(n // ppo.minibatches), str(args.threads),
+                 f"{fast:.0f}", f"{base:.0f}", f"{ratio:.2f}", machine()],
+                cmd.strip())
+        else:
+            append_row(
+                "Learner samples/s (default PPO update, CPU)",
+                ["samples x epochs", "minibatch", "threads", "samples/s", "1-thread samples/s",
+                 "ratio", "machine"],
+                [f"{n} x {args.epochs}", str(n // ppo.minibatches), str(args.threads),
+                 f"{fast:.0f}", f"{base:.0f}", f"{ratio:.2f}", machine()],
+                cmd.strip())
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ them) and prints a markdown table of every ``docs/eval/*.json``. Suite results
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 from pathlib import Path
 
@@ -26,10 +27,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def read_metrics(run: Path) -> list[dict]:
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line]
+    """Rows of a run directory's metrics.jsonl, or of a metrics .jsonl / .jsonl.gz file."""
+    path = run / "metrics.jsonl" if run.is_dir() else run
+    text = (gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz"
+            else path.read_text())
+    return [json.loads(line) for line in text.splitlines() if line]
 
 
-def learning_curves(runs: dict[str, Path], out: Path) -> None:
+def learning_curves(runs: dict[str, Path], out: Path, prefix: str = "") -> None:
     keys = [("success_rate", "success rate (last 100 robot-episodes)"),
             ("collision_rate", "collision rate"),
             ("episode_return_mean", "episode return"),
@@ -44,11 +49,11 @@ def learning_curves(runs: dict[str, Path], out: Path) -> None:
             ax.set_title(label)
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(out / "learning_curves.png", dpi=90)
+    fig.savefig(out / f"{prefix}learning_curves.png", dpi=90)
     plt.close(fig)
 
 
-def validation_curves(runs: dict[str, Path], out: Path) -> bool:
+def validation_curves(runs: dict[str, Path], out: Path, prefix: str = "") -> bool:
     """eval/score, eval/success_rate and eval/collision_rate against wall-clock minutes."""
     keys = [("eval/score", "validation score (mean success over scenes)"),
             ("eval/success_rate", "validation success (robot-episodes)"),
@@ -69,7 +74,7 @@ def validation_curves(runs: dict[str, Path], out: Path) -> bool:
     if drawn:
         axes[0].legend()
         fig.tight_layout()
-        fig.savefig(out / "validation_curves.png", dpi=90)
+        fig.savefig(out / f"{prefix}validation_curves.png", dpi=90)
     plt.close(fig)
     return drawn
 
@@ -142,6 +147,7 @@ def main() -> None:
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
     ap.add_argument("--eval", default="docs/eval", help="folder of evaluate --json files")
     ap.add_argument("--out", default="docs/figures")
+    ap.add_argument("--prefix", default="", help="prefix of the curve figures' file names")
     ap.add_argument("--suite", action="append", default=[],
                     help="NAME=SUITE_JSON (repeatable): one side-by-side suite table")
     ap.add_argument("--sweep", action="append", default=[],
@@ -151,8 +157,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     runs = dict(item.split("=", 1) for item in args.run)
     if runs:
-        learning_curves({k: Path(v) for k, v in runs.items()}, out)
-        validation_curves({k: Path(v) for k, v in runs.items()}, out)
+        learning_curves({k: Path(v) for k, v in runs.items()}, out, args.prefix)
+        validation_curves({k: Path(v) for k, v in runs.items()}, out, args.prefix)
     load = {k: json.loads(Path(v).read_text())
             for k, v in (item.split("=", 1) for item in args.suite)}
     if load:

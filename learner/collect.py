@@ -9,7 +9,9 @@ drives:
   ``set_weights`` when that actor has not got the published version yet);
 - ``wait() -> Result``: the next finished call (bytes, or the error it ended with);
 - ``info()``: one dict per actor for ``actors.json`` (id, node, restarts, and
-  ``max_inflight``: the most collect calls it had queued at once); ``shutdown()``.
+  ``max_inflight``: the most collect calls it had queued at once); ``shutdown()``;
+- ``actor_timing()``: the actors' latest cumulative timers summed (env step, inference,
+  collect seconds and agent-steps), without blocking: where the actors' time goes.
 
 :class:`RayCollector` puts each version into the object store once (``ray.put``) and sends
 actors the reference; Ray resolves it in the actor's process, so weights cross the wire once
@@ -28,6 +30,21 @@ from dataclasses import dataclass
 from typing import Any
 
 OK, DIED, ERROR = "ok", "died", "error"
+
+
+def timing_totals(stats: list[dict[str, Any]]) -> dict[str, float]:
+    """``actors/*`` metrics of actor stats: per agent-step milliseconds of env stepping
+    (physics + rendering), of which rendering, and of policy inference, summed over actors."""
+    if not stats:
+        return {}
+    steps = max(sum(s.get("agent_steps", 0) for s in stats), 1)
+
+    def ms(key: str) -> float:
+        return 1e3 * sum(s.get(key, 0.0) for s in stats) / steps
+
+    return {"actors/env_ms_per_step": ms("env_s"), "actors/render_ms_per_step": ms("render_s"),
+            "actors/infer_ms_per_step": ms("inference_s"),
+            "actors/collect_ms_per_step": ms("collect_s")}
 
 
 @dataclass
@@ -91,6 +108,9 @@ class SerialCollector:
         if with_stats:
             row["stats"] = self.worker.stats()
         return [row]
+
+    def actor_timing(self) -> dict[str, float]:
+        return timing_totals([self.worker.stats()])
 
     def mark_restarted(self, i: int) -> None:
         """An in-process worker is never restarted; nothing to do."""
@@ -269,6 +289,27 @@ class RayCollector:
                 except Exception as e:  # a dead actor has no stats; say so
                     row["stats"] = {"error": f"{type(e).__name__}: {e}"}
         return rows
+
+    def actor_timing(self) -> dict[str, float]:
+        """The newest stats each actor has answered, summed; asks again (behind its queued
+        collect call, so it never waits) when the previous answer is in."""
+        if not hasattr(self, "_stats_refs"):
+            self._stats_refs: dict[Any, int] = {}
+            self._stats: dict[int, dict[str, Any]] = {}
+        if self._stats_refs:
+            ready, _ = self.ray.wait(list(self._stats_refs), num_returns=len(self._stats_refs),
+                                     timeout=0)
+            for ref in ready:
+                i = self._stats_refs.pop(ref)
+                try:
+                    self._stats[i] = self.ray.get(ref)
+                except Exception:  # a dead actor answers later, after its restart
+                    pass
+        if not self._stats_refs:
+            for i, a in enumerate(self.actors):
+                if i not in self.recovering:
+                    self._stats_refs[a.stats.remote()] = i
+        return timing_totals(list(self._stats.values()))
 
     def kill(self, i: int) -> None:
         """Kill actor ``i``'s process (Ray restarts it); for tests of the failure path."""

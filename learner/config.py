@@ -124,6 +124,14 @@ class PPOConfig:
     learn_std: bool = _f(True, "learn a state-independent log-std (else fixed)", "bool")
     init_log_std: float = _f(-1.0, "initial (or fixed) log-std of both action dimensions",
                              "float", lo=-10.0, hi=2.0)
+    encoder: str = _f("stacked", "depth encoder: stacked (the history as conv channels, the "
+                      "paper's) | per_frame (each frame encoded once, an MLP fuses the last "
+                      "history frames' features)", "str", choices=("stacked", "per_frame"))
+    frame_features: int = _f(64, "features per frame of the per_frame encoder", "int",
+                             lo=1, hi=4096)
+    segment_steps: int = _f(0, "minibatches of contiguous segments of this many rows of one "
+                            "robot's trajectory, so a per_frame encoder encodes each frame once "
+                            "per minibatch; 0 = rows drawn at random", "int", lo=0, hi=10**6)
     update_agent_steps: int = _f(4096, "agent-steps (samples) per update; whole fragments are "
                                  "buffered until at least this many", "int", lo=1, hi=10**7)
     anneal_lr: bool = _f(False, "anneal the learning rate linearly from lr to lr_final_frac * lr "
@@ -334,7 +342,8 @@ def default() -> TrainConfig:
     return TrainConfig(
         preset="default",
         ppo=PPOConfig(reward_scale=0.1, epochs=3, minibatches=4, anneal_lr=True,
-                      lr_final_frac=0.1, target_kl=0.05),
+                      lr_final_frac=0.1, target_kl=0.05, encoder="per_frame",
+                      frame_features=64, segment_steps=32),
         rollout=RolloutConfig(),
         env=EnvSection(scenario="curriculum", scenario_kwargs={}, max_steps=400,
                        collision_ends="agent",
@@ -532,8 +541,15 @@ def loads(text: str, source: str = "config_toml") -> TrainConfig:
     return _resolved(raw, source)
 
 
+# Keys a saved config may lack because it predates them, and the value it was run with.
+_PREDATES = {"ppo": {"encoder": "stacked", "segment_steps": 0}}
+
+
 def _resolved(raw: dict[str, Any], path: str) -> TrainConfig:
     name = raw.get("preset", "default")
+    for section, missing in _PREDATES.items():
+        if isinstance(raw.get(section), Mapping):
+            raw = {**raw, section: {**missing, **raw[section]}}
     # A saved table is complete: wrap it so apply() replaces the preset's instead of merging.
     whole = {s: {k: _Whole(v) if isinstance(v, Mapping) else v for k, v in raw[s].items()}
              for s in SECTIONS if isinstance(raw.get(s), Mapping)}
@@ -542,6 +558,12 @@ def _resolved(raw: dict[str, Any], path: str) -> TrainConfig:
 
 class _Whole(dict):
     """A table that replaces the preset's table instead of merging into it."""
+
+
+def policy_options(ppo: PPOConfig) -> dict[str, Any]:
+    """The ``actors.PolicyConfig`` fields of a PPO section: what builds its network."""
+    return {"learn_std": ppo.learn_std, "init_log_std": ppo.init_log_std,
+            "encoder": ppo.encoder, "frame_features": ppo.frame_features}
 
 
 def help_text(section: str, key: str) -> str:

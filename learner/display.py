@@ -44,7 +44,10 @@ class Display:
                 f"success {_fmt(row['success_rate'], '.2f')}  "
                 f"collision {_fmt(row['collision_rate'], '.2f')}  "
                 f"lag {_fmt(row['policy_lag_mean'], '.2f')}  "
-                f"kl {_fmt(row.get('losses/approx_kl'), '.4f')}")
+                f"kl {_fmt(row.get('losses/approx_kl'), '.4f')}  "
+                f"learn {_fmt(row.get('learner/epoch_samples_per_s'), '.0f')} samples/s  "
+                f"actors env {_fmt(row.get('actors/env_ms_per_step'), '.2f')} / infer "
+                f"{_fmt(row.get('actors/infer_ms_per_step'), '.2f')} ms/step")
         if self.progress is not None:
             self.progress.update(self.task, completed=row["agent_steps"], info=info)
         else:

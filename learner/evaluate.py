@@ -70,7 +70,7 @@ import numpy as np
 import torch
 
 import envsim
-from actors import PolicyNet
+from actors import FrameFeatureCache, PolicyConfig, PolicyNet
 from envsim import constants as EC
 from learner import checkpoint as ckpt
 from learner import config as C
@@ -116,7 +116,7 @@ def load_policy(path: str | Path) -> Policy:
     if not isinstance(net_state, dict):
         raise ckpt.CheckpointError(f"checkpoint {str(path)!r} has no learner.net state dict")
     camera = _env_config(cfg, max_steps=1).camera
-    net = PolicyNet(camera.spec, learn_std=cfg.ppo.learn_std, init_log_std=cfg.ppo.init_log_std)
+    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(camera.spec)
     try:
         net.load_state_dict(net_state, strict=True)
     except RuntimeError as e:
@@ -380,6 +380,11 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
     gen = torch.Generator().manual_seed(seed)
     running: list[_Episode | None] = [None] * len(pool)
     obs: list[Any] = [None] * len(pool)
+    slots = max(env.n_agents for env in pool)
+    # A per-frame net encodes each robot's new frame once per step and keeps the last ones.
+    cache = (FrameFeatureCache(pol.net, len(pool) * slots)
+             if pol.net is not None and pol.net.per_frame else None)
+    restart = np.ones((len(pool), slots), bool)
     done: list[_Episode] = []
     started = 0
 
@@ -390,6 +395,7 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
             return
         env = pool[k]
         obs[k] = env.reset(seed=episode_seed(seed, started))
+        restart[k] = True
         if ctls is not None:
             ctls[k].reset(env)
         running[k] = _Episode(started, env, started < trace_n, started < gif_n)
@@ -403,7 +409,8 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
             acts = {k: np.asarray(ctls[k].act(pool[k]), dtype=np.float32) for k in live}
         else:
             acts = _act_batched(pol.net, [pool[k] for k in live], [obs[k] for k in live],
-                                deterministic, gen)
+                                deterministic, gen,
+                                None if cache is None else (cache, live, slots, restart))
             acts = dict(zip(live, acts, strict=True))
         for k in live:
             env, rec = pool[k], running[k]
@@ -419,14 +426,28 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
 
 
 def _act_batched(net: PolicyNet, envs: list, obs: list, deterministic: bool,
-                 gen: torch.Generator) -> list[np.ndarray]:
-    """One forward pass over the alive robots of all envs; zero actions for the others."""
+                 gen: torch.Generator, cached: tuple | None = None) -> list[np.ndarray]:
+    """One forward pass over the alive robots of all envs; zero actions for the others.
+
+    ``cached`` = ``(FrameFeatureCache, env indices, slots per env, restart (envs, slots))``
+    for a per-frame net: only each robot's newest frame is encoded."""
     alive = [e.alive for e in envs]
-    depth = np.concatenate([o.depth_mm[a] for o, a in zip(obs, alive, strict=True)])
     vel = np.concatenate([o.velocity[a] for o, a in zip(obs, alive, strict=True)])
     goal = np.concatenate([o.goal[a] for o, a in zip(obs, alive, strict=True)])
-    action, _, _ = net.act(envsim.depth_mm_to_m(depth), vel, goal,
-                           deterministic=deterministic, generator=gen)
+    if cached is None:
+        depth = np.concatenate([o.depth_mm[a] for o, a in zip(obs, alive, strict=True)])
+        action, _, _ = net.act(envsim.depth_mm_to_m(depth), vel, goal,
+                               deterministic=deterministic, generator=gen)
+    else:
+        cache, ks, n_slots, restart = cached
+        idx = [np.flatnonzero(a) for a in alive]
+        frames = np.concatenate([o.depth_mm[i, -1] for o, i in zip(obs, idx, strict=True)])
+        slot = np.concatenate([k * n_slots + i for k, i in zip(ks, idx, strict=True)])
+        fresh = np.concatenate([restart[k, i] for k, i in zip(ks, idx, strict=True)])
+        feats = cache.push(slot, envsim.depth_mm_to_m(frames), fresh)
+        restart[ks] = False
+        action, _, _ = net.act(None, vel, goal, deterministic=deterministic, generator=gen,
+                               frame_features=feats)
     action = action.numpy()
     out, i = [], 0
     for e, a in zip(envs, alive, strict=True):

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from actors import PolicyNet, state_dict_to_numpy
+from actors import PolicyConfig, state_dict_to_numpy
 from learner import ppo
-from learner.config import PPOConfig
-from learner.samples import Samples, flatten
+from learner.config import PPOConfig, policy_options
+from learner.samples import Samples, flatten, minibatch_rows
 
 STATE_FORMAT = "depthswarm.Learner"
 STATE_VERSION = 1
@@ -43,13 +43,15 @@ class Learner:
         self.cfg = cfg
         self.device = torch.device(device)
         torch.manual_seed(seed)
-        self.net = PolicyNet(depth_spec, learn_std=cfg.learn_std,
-                             init_log_std=cfg.init_log_std).to(self.device)
+        self.net = PolicyConfig(**policy_options(cfg)).build(depth_spec).to(self.device)
         # Adam epsilon 1e-5 in the default preset (37 details, core detail 3).
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
         self.generator = torch.Generator().manual_seed(seed + 1)
         self.version = 0
         self.agent_steps = 0  # rows trained on, summed over updates
+        # Depth on the device as int32 millimetres, converted to metres per minibatch (True),
+        # or converted once per update to float32 (False). See BENCHMARKS.md, CPU tuning.
+        self.depth_mm_on_device = False
 
     # ------------------------------------------------------------------ weights
 
@@ -95,17 +97,16 @@ class Learner:
         # skipped whole, and non-finite weights never leave the learner.
         snapshot = copy.deepcopy((self.net.state_dict(), self.optimizer.state_dict()))
         skipped: str | None = None
-        mb_parts = min(cfg.minibatches, n)
         sums: dict[str, float] = {}
         count = 0
         epochs_run = 0
         approx_kl = 0.0
         self.net.train()
+        t_epochs = time.perf_counter()
         for _epoch in range(cfg.epochs):
             epochs_run += 1
-            perm = torch.randperm(n, generator=self.generator)
             epoch_kl = []
-            for mb in torch.tensor_split(perm, mb_parts):
+            for mb in minibatch_rows(n, cfg.minibatches, self.generator, cfg.segment_steps):
                 mb = mb.to(self.device)
                 stats = self._minibatch_step(data, mb)
                 if isinstance(stats, str):
@@ -132,6 +133,7 @@ class Learner:
         self.version += 1
         self.agent_steps += n
         dt = time.perf_counter() - t0
+        dt_epochs = time.perf_counter() - t_epochs
         out = {k: v / count for k, v in sums.items()}
         out["losses/approx_kl"] = approx_kl  # the last epoch's mean (CleanRL logs the last)
         out["losses/explained_variance"] = ppo.explained_variance(s.value, s.returns)
@@ -149,6 +151,8 @@ class Learner:
             "learner/update_s": dt,
             "learner/prepare_s": t_prep,
             "learner/samples_per_s": n * epochs_run / dt if dt > 0 else 0.0,
+            # the optimisation alone (forward + backward + Adam), without batch preparation
+            "learner/epoch_samples_per_s": n * epochs_run / dt_epochs if dt_epochs > 0 else 0.0,
         })
         return out
 
@@ -161,21 +165,39 @@ class Learner:
             return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
 
         adv = torch.from_numpy(s.advantages).to(dev)
+        frames = (t(s.frames_mm.astype(np.int32)) if self.depth_mm_on_device
+                  else t(envsim.depth_mm_to_m(s.frames_mm)))
         return {
-            "frames_m": t(envsim.depth_mm_to_m(s.frames_mm)),
+            "frames_m": frames,
             "history_index": t(s.history_index),
             "velocity": t(s.velocity), "goal": t(s.goal), "action": t(s.action),
             "logp": t(s.logp), "advantages": adv, "returns": t(s.returns),
         }
+
+    def evaluate_rows(self, d: dict[str, torch.Tensor], mb: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+        """``(logp, entropy, value, frames encoded per sample)`` of rows ``mb`` of the device
+        data ``d`` (:meth:`_to_device`), with gradients."""
+        index = d["history_index"][mb]  # (M, history) into frames_m
+        if not self.net.per_frame:
+            logp, ent, value = self.net.evaluate_actions(
+                _metres(d["frames_m"][index]), d["velocity"][mb], d["goal"][mb],
+                d["action"][mb])
+            return logp, ent, value, float(index.shape[1])
+        # Each distinct frame of the minibatch is encoded once; its features are shared by
+        # every sample whose history holds it (and its gradient accumulates there).
+        frames, inverse = torch.unique(index, return_inverse=True)
+        feats = self.net.encode_frames(_metres(d["frames_m"][frames]))[inverse]
+        logp, ent, value = self.net.evaluate_actions(
+            None, d["velocity"][mb], d["goal"][mb], d["action"][mb], frame_features=feats)
+        return logp, ent, value, len(frames) / len(mb)
 
     def _minibatch_step(self, d: dict[str, torch.Tensor],
                         mb: torch.Tensor) -> dict[str, float] | str:
         """One gradient step; the reason instead when the loss or gradient is not finite
         (no step is taken then)."""
         cfg = self.cfg
-        depth_m = d["frames_m"][d["history_index"][mb]]  # (M, history, H, W), gathered here
-        new_logp, ent, new_value = self.net.evaluate_actions(
-            depth_m, d["velocity"][mb], d["goal"][mb], d["action"][mb])
+        new_logp, ent, new_value, frames_per_sample = self.evaluate_rows(d, mb)
         adv = d["advantages"][mb]
         if cfg.normalize_advantages:
             adv = ppo.normalize(adv)
@@ -205,6 +227,7 @@ class Learner:
                 "losses/old_approx_kl": old_kl.item(),
                 "losses/clipfrac": ppo.clipfrac(ratio, cfg.clip).item(),
                 "losses/grad_norm": float(grad_norm),
+                "learner/frames_per_sample": frames_per_sample,
             }
 
     # ------------------------------------------------------------------ checkpoints
@@ -233,3 +256,11 @@ class Learner:
         self.generator.set_state(state["generator"])
         self.version = int(state["version"])
         self.agent_steps = int(state["agent_steps"])
+
+
+def _metres(frames: torch.Tensor) -> torch.Tensor:
+    """Depth frames as float32 metres: integer millimetres are converted exactly as
+    ``envsim.depth_mm_to_m`` does (float32, then / 1000)."""
+    if frames.is_floating_point():
+        return frames
+    return frames.to(torch.float32) / 1000.0

@@ -162,8 +162,12 @@ def validate(argv: list[str] | None = None):
     state = None if args.print_config else check_run_dir(cfg, args.resume)
     if state is not None:
         saved = C.load(Path(cfg.run.run_dir) / "config.toml")
-        if saved.ppo.learn_std != cfg.ppo.learn_std:
-            raise C.ConfigError("ppo.learn_std cannot change on --resume (the network differs)")
+        for key in ("learn_std", "encoder", "frame_features"):
+            if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
+                raise C.ConfigError(
+                    f"ppo.{key} cannot change on --resume (the network differs): the run has "
+                    f"{getattr(saved.ppo, key)!r}, the command line asks for "
+                    f"{getattr(cfg.ppo, key)!r}")
     return args, cfg, env_cfg, spec, device, state
 
 
@@ -216,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     learner = Learner(env_cfg.camera.spec, cfg.ppo, device=device, seed=cfg.run.seed)
     start_update = int(state["update"]) if state is not None else 0
     seed = worker_seed(cfg.run.seed, start_update)
-    policy_config = {"learn_std": cfg.ppo.learn_std, "init_log_std": cfg.ppo.init_log_std}
+    policy_config = C.policy_options(cfg.ppo)
     r = cfg.rollout
 
     def worker_kwargs(i: int) -> dict[str, Any]:

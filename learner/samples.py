@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from actors import history_index
 from actors.batch import needs_bootstrap
@@ -45,6 +46,29 @@ class Samples:
         device instead)."""
         idx = self.history_index if rows is None else self.history_index[rows]
         return self.frames_mm[idx]
+
+
+def minibatch_rows(n: int, parts: int, generator: torch.Generator,
+                   segment_steps: int = 0) -> list[torch.Tensor]:
+    """The row indices of one epoch's ``parts`` minibatches; together they hold every row of
+    ``0..n-1`` exactly once.
+
+    ``segment_steps = 0``: rows in random order (CleanRL's ``b_inds`` shuffle). Otherwise the
+    rows are cut into contiguous segments of ``segment_steps`` (rows are slot-major and
+    time-ordered, so a segment is a stretch of one robot's trajectory), the segments are
+    shuffled, and the shuffled rows are split into ``parts`` near-equal minibatches. A
+    minibatch then holds whole stretches whose depth histories overlap: a per-frame encoder
+    encodes about ``(segment + history - 1) / segment`` frames per sample instead of
+    ``history``.
+    """
+    if segment_steps <= 0:
+        perm = torch.randperm(n, generator=generator)
+    else:
+        starts = torch.arange(0, n, segment_steps)
+        order = starts[torch.randperm(len(starts), generator=generator)]
+        perm = (order[:, None] + torch.arange(segment_steps)[None, :]).flatten()
+        perm = perm[perm < n]  # only the last segment can be short
+    return list(torch.tensor_split(perm, min(parts, n)))
 
 
 def advantages_and_returns(batch, gamma: float, lam: float | None,

@@ -264,6 +264,7 @@ class Trainer:
             "wall_s": self._wall_now(),
             **m,
             **{f"time/{k}": v for k, v in self._times.items()},
+            **self._actor_timing(),
         }
         if self.validator is not None:
             row.update(self._validation(c["update"]))
@@ -274,6 +275,16 @@ class Trainer:
         self.display.update(row)
         if c["update"] % self.cfg.run.checkpoint_every == 0:
             self.checkpoint()
+
+    def _actor_timing(self) -> dict[str, float]:
+        """Where the actors' time goes (never fails an update over a stats call)."""
+        timing = getattr(self.collector, "actor_timing", None)
+        if timing is None:
+            return {}
+        try:
+            return timing()
+        except Exception:
+            return {}
 
     def _validation(self, update: int) -> dict[str, Any]:
         """Numbers of a finished validation, and a new one when it is due. The last update

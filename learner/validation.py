@@ -31,14 +31,14 @@ def validate(weights: dict, config_toml: str, suite: str, episodes: int | None,
     """Score numpy ``weights`` of a run with config ``config_toml`` on ``suite``'s
     validation seeds; flat ``eval/*`` numbers."""
     import envsim  # noqa: F401  (picks the GL backend before MuJoCo loads)
-    from actors import PolicyNet, load_numpy_state_dict
+    from actors import PolicyConfig, load_numpy_state_dict
     from learner import config as C
     from learner.evaluate import Policy, _env_config
     from learner.suite import run_suite
 
     cfg = C.loads(config_toml)
     camera = _env_config(cfg, max_steps=1).camera
-    net = PolicyNet(camera.spec, learn_std=cfg.ppo.learn_std, init_log_std=cfg.ppo.init_log_std)
+    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(camera.spec)
     load_numpy_state_dict(net, weights)
     net.eval()
     res = run_suite(Policy("training", net=net, train_config=cfg), suite, split="validation",

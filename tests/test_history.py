@@ -16,18 +16,6 @@ from actors.history import gather_history, history_index
 torch.set_num_threads(1)
 
 
-def staged_scenario() -> envsim.ScenarioSpec:
-    """Robots that end at different steps when driven straight ahead at ~1 m/s:
-    robot_0 reaches its goal (step 4), robot_1 hits the east wall (step 6), robots 2 and 3 run
-    until the ``max_steps`` truncation."""
-    return envsim.ScenarioSpec("staged", robots=(
-        envsim.RobotSpec((0.0, 0.0, 0.0), (0.45, 0.0)),
-        envsim.RobotSpec((4.3, 3.0, 0.0), (-3.0, 3.0)),
-        envsim.RobotSpec((-3.0, -3.0, math.pi / 2), (-3.0, 3.0)),
-        envsim.RobotSpec((3.0, -3.0, math.pi / 2), (3.0, 3.0)),
-    ))
-
-
 def straight_ahead(worker: RolloutWorker, version: int = 1) -> None:
     """Weights whose action mean is (1 m/s, 0 rad/s) whatever the input."""
     sd, _ = worker.get_weights()
@@ -51,10 +39,10 @@ def check_fragment(worker: RolloutWorker) -> TrajectoryBatch:
 
 
 @pytest.fixture(scope="module")
-def staged_worker():
+def staged_worker(staged_scene):
     cfg = envsim.EnvConfig(max_steps=9, collision_ends="agent")
     w = RolloutWorker(
-        0, cfg, staged_scenario(), n_envs=2, fragment_steps=8, seed=0,
+        0, cfg, staged_scene, n_envs=2, fragment_steps=8, seed=0,
         policy_config={"learn_std": False, "init_log_std": math.log(0.02)},
         keep_full_history=True,
     )

@@ -22,28 +22,17 @@ from learner.trainer import Trainer
 torch.set_num_threads(1)
 
 
-def staged() -> envsim.ScenarioSpec:
-    """Driven straight ahead: robot_0 reaches its goal, robot_1 hits a wall, robots 2 and 3
-    run on until truncation, so a short fragment has every kind of row ending."""
-    return envsim.ScenarioSpec("staged", robots=(
-        envsim.RobotSpec((0.0, 0.0, 0.0), (0.45, 0.0)),
-        envsim.RobotSpec((4.3, 3.0, 0.0), (-3.0, 3.0)),
-        envsim.RobotSpec((-3.0, -3.0, math.pi / 2), (-3.0, 3.0)),
-        envsim.RobotSpec((3.0, -3.0, math.pi / 2), (3.0, 3.0)),
-    ))
-
-
 def small_ppo(**kw) -> C.PPOConfig:
     base = dict(update_agent_steps=32, minibatches=2, epochs=2)
     return C.PPOConfig(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")
-def batches():
+def batches(staged_scene):
     """Three consecutive fragments (the later ones carry context frames), decoded from bytes,
     with goal, collision and truncation endings."""
     cfg = envsim.EnvConfig(max_steps=9, collision_ends="agent")
-    w = RolloutWorker(0, cfg, staged(), n_envs=1, fragment_steps=6, seed=0,
+    w = RolloutWorker(0, cfg, staged_scene, n_envs=1, fragment_steps=6, seed=0,
                       policy_config={"learn_std": True, "init_log_std": -1.0})
     try:
         sd, _ = w.get_weights()

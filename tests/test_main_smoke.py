@@ -139,7 +139,7 @@ def test_sync_mode_survives_an_actor_dying(tmp_path):
     try:
         col = KillingCollector(2, lambda i: dict(
             actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1, fragment_steps=4, seed=i,
-            policy_config={"learn_std": True, "init_log_std": -1.0}), actor_env_vars(cfg))
+            policy_config=C.policy_options(cfg.ppo)), actor_env_vars(cfg))
         summary = Trainer(cfg, run, learner, col, 10.0,
                           Display(1, enabled=False)).train()
         col.shutdown()

@@ -23,17 +23,6 @@ ACTION_LOW = np.array([0.0, -math.pi / 2], np.float32)
 ACTION_HIGH = np.array([1.0, math.pi / 2], np.float32)
 
 
-def staged_scenario() -> envsim.ScenarioSpec:
-    """Driven straight ahead: robot_0 reaches its goal, robot_1 hits the east wall, robots 2
-    and 3 run until truncation."""
-    return envsim.ScenarioSpec("staged", robots=(
-        envsim.RobotSpec((0.0, 0.0, 0.0), (0.45, 0.0)),
-        envsim.RobotSpec((4.3, 3.0, 0.0), (-3.0, 3.0)),
-        envsim.RobotSpec((-3.0, -3.0, math.pi / 2), (-3.0, 3.0)),
-        envsim.RobotSpec((3.0, -3.0, math.pi / 2), (3.0, 3.0)),
-    ))
-
-
 @pytest.fixture(scope="module")
 def square_worker():
     w = RolloutWorker(2, None, "square", n_envs=2, fragment_steps=5, seed=11)
@@ -121,9 +110,9 @@ def test_same_seed_same_batch_and_set_weights_changes_actions():
         w2.close()
 
 
-def test_episode_bookkeeping_and_auto_reset():
+def test_episode_bookkeeping_and_auto_reset(staged_scene):
     cfg = envsim.EnvConfig(max_steps=9, collision_ends="agent")
-    w = RolloutWorker(0, cfg, staged_scenario(), n_envs=1, fragment_steps=12, seed=0,
+    w = RolloutWorker(0, cfg, staged_scene, n_envs=1, fragment_steps=12, seed=0,
                       policy_config={"learn_std": False, "init_log_std": math.log(0.02)})
     try:
         sd, _ = w.get_weights()

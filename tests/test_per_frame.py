@@ -1,0 +1,193 @@
+"""The per-frame depth encoder: the actors' feature cache, the learner's recomputation, the
+segment minibatches, and the stacked network still loading the shipped policies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import envsim
+from actors import (
+    FrameFeatureCache,
+    PolicyNet,
+    RolloutWorker,
+    TrajectoryBatch,
+    load_numpy_state_dict,
+)
+from learner import config as C
+from learner.evaluate import evaluate, load_policy
+from learner.learner import Learner
+from learner.samples import flatten, minibatch_rows
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parent.parent
+PER_FRAME = {"learn_std": True, "init_log_std": -1.0, "encoder": "per_frame",
+             "frame_features": 16}
+
+
+def per_frame_ppo(**kw) -> C.PPOConfig:
+    base = dict(update_agent_steps=32, minibatches=2, epochs=1, encoder="per_frame",
+                frame_features=16, segment_steps=8)
+    return C.PPOConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def rollout(staged_scene):
+    """A per-frame worker over episodes of 9 steps against fragments of 7 (so resets fall
+    inside fragments and histories continue across fragment boundaries), with new weights
+    before each fragment, as the learner sends them."""
+    cfg = envsim.EnvConfig(max_steps=9, collision_ends="agent")
+    w = RolloutWorker(0, cfg, staged_scene, n_envs=2, fragment_steps=7, seed=3,
+                      policy_config=PER_FRAME, keep_full_history=True)
+    learner = Learner(w.depth_spec, per_frame_ppo(), seed=5)
+    out = []
+    try:
+        for version in range(1, 4):
+            with torch.no_grad():  # other weights every fragment: the cache must not go stale
+                for p in learner.net.parameters():
+                    p.add_(0.05 * torch.randn_like(p))
+            sd, _ = learner.weights()
+            w.set_weights(sd, version)
+            b = TrajectoryBatch.from_bytes(w.collect_bytes())
+            out.append((b, w.last_full_history, learner.weights()[0], cache_check(w)))
+    finally:
+        w.close()
+    return out
+
+
+def cache_check(w: RolloutWorker) -> float:
+    """Largest gap between the worker's cached features of its alive robots and their env
+    depth histories encoded from scratch. The cache holds the window the robots last acted
+    on; the env has stepped once since, so the cache's newest 9 are the env's oldest 9."""
+    gap = 0.0
+    for e, env in enumerate(w.envs):
+        alive = np.flatnonzero(env.alive & ~w._ep_start[e])
+        if len(alive) == 0:
+            continue
+        hist = torch.from_numpy(envsim.depth_mm_to_m(w._obs[e].depth_mm[alive]))
+        with torch.no_grad():
+            fresh = w.policy.encode_frames(hist.reshape(-1, *hist.shape[2:]))
+        fresh = fresh.reshape(len(alive), w.depth_spec.history, -1)
+        cached = w._features.features[torch.from_numpy(e * w.n_agents + alive)]
+        gap = max(gap, float((cached[:, 1:] - fresh[:, :-1]).abs().max()))
+    return gap
+
+
+def test_rollout_features_equal_the_learners_recomputation(rollout):
+    starts = contexts = 0
+    for batch, (full_rows, _), weights, gap in rollout:
+        assert gap < 1e-5
+        starts += int(batch.episode_start.sum())
+        contexts += len(batch.context_slot)
+        learner = Learner(envsim.CameraConfig().spec, per_frame_ppo(), seed=0)
+        load_numpy_state_dict(learner.net, weights)
+        s = flatten([batch], 0.99, 0.95)
+        d = learner._to_device(s)
+        # the learner's histories are the env's own (through the frame table and index)
+        np.testing.assert_array_equal(s.histories_mm(), full_rows)
+        rows = torch.arange(s.n)
+        with torch.no_grad():
+            logp, _, value, frames_per_sample = learner.evaluate_rows(d, rows)
+            # and the whole-history forward pass agrees with the shared-frame one
+            ref_logp, _, ref_value = learner.net.evaluate_actions(
+                torch.from_numpy(envsim.depth_mm_to_m(full_rows)), s.velocity, s.goal,
+                s.action)
+        np.testing.assert_allclose(logp.numpy(), batch.logp, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(value.numpy(), batch.value, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(logp.numpy(), ref_logp.numpy(), rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(value.numpy(), ref_value.numpy(), rtol=1e-4, atol=1e-4)
+        assert frames_per_sample < batch.history  # frames are shared between samples
+    assert starts > 0 and contexts > 0  # resets inside fragments and histories across them
+
+
+def test_cache_restarts_like_the_env_history():
+    net = PolicyNet(envsim.CameraConfig().spec, encoder="per_frame", frame_features=8)
+    cache = FrameFeatureCache(net, 3)
+    frames = torch.rand(4, 64, 80) * 4.0
+    with torch.no_grad():
+        enc = net.encode_frames(frames)
+    cache.push(np.array([0, 1]), frames[:2], np.array([True, True]))
+    out = cache.push(np.array([0, 1]), frames[2:], np.array([False, True]))
+    torch.testing.assert_close(out[0, :-1], enc[0].expand(9, -1))  # the reset frame, repeated
+    torch.testing.assert_close(out[0, -1], enc[2])
+    torch.testing.assert_close(out[1], enc[3].expand(10, -1))  # a new episode refills
+    assert float(cache.features[2].abs().max()) == 0.0  # other slots untouched
+    # refilled from a history ending in the frame about to be pushed: push completes it
+    hist = torch.rand(1, 10, 64, 80) * 4.0
+    cache.refill(np.array([2]), hist)
+    out = cache.push(np.array([2]), hist[:, -1], np.array([False]))
+    with torch.no_grad():
+        torch.testing.assert_close(out[0], net.encode_frames(hist[0]))
+
+
+@pytest.mark.parametrize("n,parts,segment", [(100, 4, 32), (4096, 4, 32), (37, 8, 64),
+                                              (10, 10, 3), (129, 3, 0)])
+def test_segment_minibatches_cover_every_row_once(n, parts, segment):
+    g = torch.Generator().manual_seed(0)
+    for _epoch in range(3):
+        mbs = minibatch_rows(n, parts, g, segment)
+        assert len(mbs) == parts
+        rows = torch.cat(mbs).sort().values
+        assert torch.equal(rows, torch.arange(n))
+        assert max(len(m) for m in mbs) - min(len(m) for m in mbs) <= 1
+        steps = torch.cat([torch.diff(m) for m in mbs])
+        if segment and len(steps):  # contiguous stretches: most neighbours are consecutive
+            assert (steps == 1).float().mean() >= 1 - 2 / segment
+
+
+def test_per_frame_update_learns_from_real_batches(rollout):
+    learner = Learner(envsim.CameraConfig().spec, per_frame_ppo(epochs=2), seed=0)
+    before = {k: v.clone() for k, v in learner.net.state_dict().items()}
+    m = learner.train([b for b, *_ in rollout])
+    assert "skipped" not in m and learner.version == 1
+    assert 1.0 <= m["learner/frames_per_sample"] < 10.0
+    assert m["learner/epoch_samples_per_s"] > 0
+    changed = [k for k, v in learner.net.state_dict().items() if not torch.equal(v, before[k])]
+    assert any(k.startswith("conv.") for k in changed)  # gradients reach the frame encoder
+    assert any(k.startswith("conv_fc.") for k in changed)
+
+
+def test_default_preset_is_per_frame_and_the_paper_stays_stacked():
+    d, p = C.default(), C.paper()
+    assert d.ppo.encoder == "per_frame" and d.ppo.segment_steps > 0
+    assert p.ppo.encoder == "stacked" and p.ppo.segment_steps == 0
+    # a config saved before the encoder existed is the stacked network it trained
+    text = C.dumps(d).replace('encoder = "per_frame"\n', "").replace("segment_steps = 32\n", "")
+    old = C.loads(text)
+    assert old.ppo.encoder == "stacked" and old.ppo.segment_steps == 0
+
+
+@pytest.mark.parametrize("name", ["default.pt", "square_v1.pt"])
+def test_stacked_network_loads_the_shipped_policies(name):
+    pol = load_policy(ROOT / "policies" / name)
+    assert pol.net.encoder == "stacked"
+    r = evaluate(pol, "square", episodes=1, max_steps=60)
+    assert r["episodes"] == 1
+
+
+def test_evaluation_cache_acts_as_the_full_history_would():
+    """Evaluation steps a per-frame net through its feature cache (restarted at each reset);
+    its actions equal those of the full-history forward pass, step by step."""
+    from learner.evaluate import _act_batched
+
+    net = PolicyNet(envsim.CameraConfig().spec, encoder="per_frame", frame_features=16).eval()
+    env = envsim.SwarmEnv("square", config=envsim.EnvConfig(max_steps=12,
+                                                            collision_ends="agent"), seed=0)
+    cache = FrameFeatureCache(net, env.n_agents)
+    restart = np.ones((1, env.n_agents), bool)
+    gen = torch.Generator().manual_seed(0)
+    try:
+        for episode in range(2):
+            obs = env.reset(seed=episode)
+            restart[0] = True
+            while not env.done:
+                full = _act_batched(net, [env], [obs], True, gen)[0]
+                fast = _act_batched(net, [env], [obs], True, gen,
+                                    (cache, [0], env.n_agents, restart))[0]
+                np.testing.assert_allclose(fast, full, rtol=1e-5, atol=1e-5)
+                obs = env.step(fast).obs
+    finally:
+        env.close()
