@@ -322,9 +322,9 @@ def default() -> TrainConfig:
       rest of their episode instead of being reset.
     - the ``curriculum`` (``envsim/scenes/curriculum.toml``): 250k agent-steps of the
       ``starter`` mix (2-6 robots, at most 3 small obstacles), then to the end the
-      ``generalist`` mix (``envsim/scenes/generalist.toml``): circles of 2-12 robots,
-      random layouts of 2-10 in 8-14 m arenas, random layouts with 2-6 random boxes and
-      cylinders, two-robot swaps past an obstacle, bottlenecks, corridors, crossing flows and
+      ``generalist`` mix (``envsim/scenes/generalist.toml``): circles of 2-20 robots,
+      random layouts of 2-14 in 8-14 m arenas, random layouts of 2-12 with 2-6 random boxes
+      and cylinders, two-robot swaps past an obstacle, bottlenecks, corridors, crossing flows and
       the jittered square, drawn anew every episode. Trained on the square alone the policy
       learned a passing convention for that scene and drove into the first pillar elsewhere;
       Section 4 of the paper asks for random scenarios for the same reason.
@@ -350,7 +350,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
                        camera=dict(DEFAULT_SENSOR)),
-        run=RunConfig(total_steps=1_500_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=3_000_000, eval_every=40, eval_episodes=4),
     )
 
 

@@ -123,7 +123,7 @@ def test_mix_toml_round_and_errors(tmp_path):
 def test_builtin_mix_loads():
     assert {"generalist", "starter", "curriculum"} <= set(envsim.builtin_mixes())
     mix = build_source("generalist")
-    assert mix.max_robots == 12
+    assert mix.max_robots == 20
     names = {mix.sample(np.random.default_rng(s)).name for s in range(200)}
     assert names == {"square", "circle", "random", "swap", "bottleneck", "corridor", "crossing"}
 
