@@ -451,6 +451,11 @@ def _check_semantics(b: TrajectoryBatch) -> None:
             raise BatchFormatError(
                 "a row after a terminated/truncated row of the same slot must be an episode_start"
             )
+        if np.any(same & ~ended[:-1] & b.episode_start[1:]):
+            # GAE would chain the two episodes through the missing ending.
+            raise BatchFormatError(
+                "an episode_start row must follow a terminated/truncated row of its slot (or be "
+                "the slot's first row); this one follows a row that did not end")
     # Contexts: exactly the slots whose first row is not an episode start, in increasing order.
     first = slot_first_rows(slot)
     need_ctx = slot[first & ~b.episode_start]

@@ -20,6 +20,8 @@ import numpy as np
 from envsim import constants as C
 from envsim import gl
 
+MAX_RENDER_SIDE_PX = 4096  # per camera: one 4096x4096 render is 64 MiB of depth
+
 
 @dataclass(frozen=True)
 class DepthSpec:
@@ -64,6 +66,12 @@ class CameraConfig(DepthSpec):
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ValueError(
                     f"camera.{name}={v!r} is out of range; allowed integers {lo}..{hi}")
+        rw, rh = self.width * self.render_scale, self.height * self.render_scale
+        if max(rw, rh) > MAX_RENDER_SIDE_PX:
+            raise ValueError(
+                f"camera renders {rw}x{rh} px (width x render_scale, height x render_scale = "
+                f"{self.width}x{self.height} x {self.render_scale}); allowed at most "
+                f"{MAX_RENDER_SIDE_PX} px per side")
         if not 10.0 <= self.hfov_deg <= 170.0:
             raise ValueError(f"camera.hfov_deg={self.hfov_deg!r} is out of range; allowed 10..170")
         if not 0.01 <= self.min_range_m < self.max_range_m <= 60.0:

@@ -216,9 +216,13 @@ def check_params(family: str, params: Mapping[str, Any], where: str) -> dict[str
                             f"{family!r}; allowed: {', '.join(allowed)}")
     out = {}
     for k, v in params.items():
-        if isinstance(allowed[k], bool) or isinstance(v, bool):
+        if isinstance(allowed[k], bool):
             if not isinstance(v, bool):
                 raise ScenarioError(f"{where}: {k} = {v!r} must be true or false")
+        elif isinstance(v, bool) or (isinstance(v, list | tuple)
+                                     and any(isinstance(x, bool) for x in v)):
+            raise ScenarioError(f"{where}: {k} = {v!r} must be a number or a range [lo, hi], "
+                                "not a boolean")
         elif isinstance(v, list | tuple):
             ok = (len(v) == 2 and all(_is_num(x) for x in v) and v[0] <= v[1]
                   and (k not in INTEGER_PARAMS or all(float(x).is_integer() for x in v)))

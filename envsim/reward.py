@@ -21,6 +21,9 @@ from envsim import constants as C
 TERMS = ("goal", "collision", "rotation")
 
 
+MAX_REWARD_MAGNITUDE = 1000.0  # |terminal rewards| and |weights|; a step's reward < 1e4
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Reward weights. The defaults are the paper's."""
@@ -37,6 +40,13 @@ class RewardConfig:
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"reward.{f.name}={v!r} must be a finite number")
+        for name in ("goal_reward", "collision_reward", "progress_weight", "rotation_weight"):
+            v = getattr(self, name)
+            if abs(v) > MAX_REWARD_MAGNITUDE:
+                raise ValueError(
+                    f"reward.{name}={v!r} is out of range; allowed -{MAX_REWARD_MAGNITUDE:g}.."
+                    f"{MAX_REWARD_MAGNITUDE:g} (per-step rewards must stay within the batch "
+                    "decoder's physical bounds)")
         if not 0.01 <= self.goal_radius_m <= 2.0:
             raise ValueError(
                 f"reward.goal_radius_m={self.goal_radius_m!r} is out of range; allowed 0.01..2 m")

@@ -12,6 +12,7 @@ or, when ``random`` is set, a fresh random layout that respects the minimum spac
 
 from __future__ import annotations
 
+import inspect
 import math
 import tomllib
 from collections.abc import Mapping
@@ -182,6 +183,19 @@ def build_scenario(name_or_path: str | Path | ScenarioSpec, **kwargs: Any) -> Sc
         return name_or_path
     name = str(name_or_path)
     if name in GENERATORS:
+        params = inspect.signature(GENERATORS[name]).parameters
+        for k, v in kwargs.items():
+            default = params[k].default if k in params else None
+            if isinstance(v, list | tuple):
+                raise ScenarioError(
+                    f"scenario {name!r}: {k} = {v!r} must be a single value; ranges [lo, hi] "
+                    f"drawn per episode need a mix entry (generator = {name!r} in a [[scene]])")
+            if isinstance(default, bool) and not isinstance(v, bool):
+                raise ScenarioError(f"scenario {name!r}: {k} = {v!r} must be true or false")
+            if (default is not None and not isinstance(default, bool)
+                    and isinstance(v, bool)):
+                raise ScenarioError(f"scenario {name!r}: {k} = {v!r} must be a number, not a "
+                                    "boolean")
         try:
             return GENERATORS[name](**kwargs)
         except TypeError as e:

@@ -379,6 +379,14 @@ def build_env(env: EnvSection) -> tuple[Any, Any]:
     def wrap(where: str, e: Exception) -> ConfigError:
         return ConfigError(f"{where}: {e}")
 
+    from dataclasses import fields as dc_fields
+
+    for key, cls in (("camera", envsim.CameraConfig), ("reward", envsim.RewardConfig)):
+        allowed = [f.name for f in dc_fields(cls)]
+        unknown = sorted(set(getattr(env, key)) - set(allowed))
+        if unknown:
+            raise ConfigError(f"unknown key(s) {', '.join(f'env.{key}.{k}' for k in unknown)}; "
+                              f"allowed: {', '.join(allowed)}")
     try:
         camera = envsim.CameraConfig(**env.camera)
     except (TypeError, ValueError) as e:
@@ -451,9 +459,14 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML config file, with a clear error when it is missing or malformed."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {str(path)!r} is a directory; pass a TOML file") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text (byte {e.start}); "
+                          "TOML files are UTF-8") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
 
@@ -469,6 +482,8 @@ def parse_assignment(text: str) -> dict[str, Any]:
         parsed: Any = tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         parsed = value.strip()
+        if parsed.lower() in ("true", "false"):  # Python's True / False: meant as booleans
+            parsed = parsed.lower() == "true"
     out: dict[str, Any] = {}
     node = out
     for p in parts[:-1]:

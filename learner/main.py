@@ -161,14 +161,43 @@ def validate(argv: list[str] | None = None):
     device = resolve_device(cfg.run.device)
     state = None if args.print_config else check_run_dir(cfg, args.resume)
     if state is not None:
-        saved = C.load(Path(cfg.run.run_dir) / "config.toml")
-        for key in ("learn_std", "encoder", "frame_features"):
-            if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
-                raise C.ConfigError(
-                    f"ppo.{key} cannot change on --resume (the network differs): the run has "
-                    f"{getattr(saved.ppo, key)!r}, the command line asks for "
-                    f"{getattr(cfg.ppo, key)!r}")
+        check_resume(cfg, env_cfg, state)
     return args, cfg, env_cfg, spec, device, state
+
+
+def check_resume(cfg: C.TrainConfig, env_cfg: Any, state: dict[str, Any]) -> None:
+    """Everything a resume needs, checked before anything in the run dir is written: the
+    network is the saved run's, the checkpoint is a training checkpoint (not an exported
+    policy) and its learner state loads into this config's learner."""
+    from learner.learner import Learner
+
+    saved = C.load(Path(cfg.run.run_dir) / "config.toml")
+    for key in ("learn_std", "encoder", "frame_features"):
+        if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
+            raise C.ConfigError(
+                f"ppo.{key} cannot change on --resume (the network differs): the run has "
+                f"{getattr(saved.ppo, key)!r}, the command line asks for "
+                f"{getattr(cfg.ppo, key)!r}")
+    was, now = C.build_env(saved.env)[0].camera.spec, env_cfg.camera.spec
+    for key in ("width", "height", "history", "max_range_m"):
+        if getattr(was, key) != getattr(now, key):
+            raise C.ConfigError(
+                f"env.camera cannot change {key} on --resume (the network's input differs): "
+                f"the run has {getattr(was, key)!r}, the command line asks for "
+                f"{getattr(now, key)!r}")
+    trainer = state.get("trainer")
+    if not isinstance(trainer, dict) or trainer.get("exported") or not {
+            "counters", "wall_s", "episodes"} <= set(trainer):
+        raise C.ConfigError(
+            "--resume: the checkpoint has no training state (an exported policy, or an empty "
+            "'trainer' table); it can be evaluated, not resumed. Start a new --run-dir")
+    try:
+        Learner(env_cfg.camera.spec, cfg.ppo).load_state_dict(state["learner"])
+        [int(v) for v in trainer["counters"].values()]
+        float(trainer["wall_s"])
+    except (ValueError, RuntimeError, KeyError, TypeError, AttributeError) as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise C.ConfigError(f"--resume: the checkpoint does not fit this run ({first})") from None
 
 
 def _start_ray(cfg: C.TrainConfig) -> Any:

@@ -196,6 +196,11 @@ class Trainer:
             return None
         finally:
             self._times["decode_s"] += time.perf_counter() - t0
+        problem = self._inconsistent(batch, res.actor)
+        if problem is not None:
+            c["bad_batches"] += 1
+            self.display.message(f"[warn] dropped a bad batch from actor {res.actor}: {problem}")
+            return None
         lag = self.learner.version - batch.policy_version
         if batch.policy_version < 0:
             # Weights go out before every actor's first collect, so version -1 means the
@@ -215,6 +220,22 @@ class Trainer:
         c["wire_rows"] += batch.n_rows
         c["episodes"] += self.episodes.add(batch, c["update"] + 1)
         return batch
+
+    def _inconsistent(self, batch: TrajectoryBatch, actor: int) -> str | None:
+        """Why a well-formed batch cannot be trained on here, or None: another camera's
+        geometry, a policy version the learner never published, or another actor's id."""
+        net = self.learner.net
+        want = (net.height, net.width, net.history)
+        got = (batch.height, batch.width, batch.history)
+        if got != want:
+            return (f"its depth is {got[1]}x{got[0]} with history {got[2]}, the learner's "
+                    f"network takes {want[1]}x{want[0]} with history {want[2]}")
+        if batch.policy_version > self.learner.version:
+            return (f"policy_version {batch.policy_version} is newer than the learner's "
+                    f"{self.learner.version} (no such weights were published)")
+        if batch.actor_id != actor:
+            return f"its actor_id is {batch.actor_id} but actor {actor} sent it"
+        return None
 
     # ------------------------------------------------------------------ one update
 

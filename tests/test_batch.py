@@ -26,8 +26,10 @@ def random_batch(seed: int) -> TrajectoryBatch:
     n = len(slot)
     terminated = rng.random(n) < 0.2
     truncated = (rng.random(n) < 0.2) & ~terminated
-    episode_start = rng.random(n) < 0.3
-    if n > 1:  # after an ended row the slot's next row starts a new episode
+    # A slot's first row may or may not start an episode; later rows start one exactly after
+    # an ended row of the same slot.
+    episode_start = (rng.random(n) < 0.3) & slot_first_rows(slot)
+    if n > 1:
         episode_start[1:] |= (slot[1:] == slot[:-1]) & (terminated | truncated)[:-1]
     ctx_slot = slot[slot_first_rows(slot) & ~episode_start]
     boot_row = np.flatnonzero(needs_bootstrap(slot, terminated, truncated)).astype(np.uint32)

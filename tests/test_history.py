@@ -110,6 +110,9 @@ def _hand_batch(episode_start, slot, history=3, context=True):
     last = np.ones(n, bool)
     last[:-1] = slot[1:] != slot[:-1]
     boot_row = np.flatnonzero(last).astype(np.uint32)
+    # the row before a mid-slot episode start ended its episode (terminated)
+    terminated = np.zeros(n, bool)
+    terminated[:-1] = episode_start[1:] & ~last[:-1]
     nb = len(boot_row)
     return TrajectoryBatch(
         actor_id=0, policy_version=0, n_agents=2, envs=1, height=1, width=1, history=history,
@@ -117,7 +120,7 @@ def _hand_batch(episode_start, slot, history=3, context=True):
         depth_mm=(10 * np.arange(n, dtype=np.uint16) + 1)[:, None, None],
         velocity=z((n, 2), np.float32), goal=z((n, 2), np.float32), pose=z((n, 3), np.float32),
         action=z((n, 2), np.float32), logp=z(n, np.float32), value=z(n, np.float32),
-        reward=z(n, np.float32), terminated=z(n, bool), truncated=z(n, bool),
+        reward=z(n, np.float32), terminated=terminated, truncated=z(n, bool),
         context_slot=ctx_slot, context_mm=ctx,
         boot_row=boot_row, boot_depth_mm=np.full((nb, 1, 1), 999, np.uint16),
         boot_velocity=z((nb, 2), np.float32), boot_goal=z((nb, 2), np.float32),

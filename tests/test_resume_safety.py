@@ -1,0 +1,91 @@
+"""Resume safety (issue 10, item 4): an incompatible --resume ends in one clear line and
+exit 2 before anything in the run dir is written, and the run can still be resumed."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import envsim
+from learner import checkpoint as ckpt
+from learner import config as C
+from learner.export import slim_state
+from learner.learner import Learner
+from learner.main import main
+
+ARGS = ["--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "4",
+        "--update-agent-steps", "16", "--quiet", "--checkpoint-every", "1",
+        "--set", "ppo.minibatches=2", "--set", "ppo.epochs=1", "--set", "run.eval_every=0",
+        "--set", "env.scenario=square"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("resume") / "run"
+    assert main([*ARGS, "--run-dir", str(d), "--total-steps", "16"]) == 0
+    return d
+
+
+def refused(run_dir, capsys, *extra) -> str:
+    config = (run_dir / "config.toml").read_bytes()
+    metrics = (run_dir / "metrics.jsonl").read_bytes()
+    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps", "32",
+                 *extra]) == 2
+    # nothing in the run dir was rewritten
+    assert (run_dir / "config.toml").read_bytes() == config
+    assert (run_dir / "metrics.jsonl").read_bytes() == metrics
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("change,key", [("env.camera.width=40", "width"),
+                                        ("env.camera.history=4", "history"),
+                                        ('ppo.encoder="stacked"', "encoder"),
+                                        ("ppo.frame_features=32", "frame_features")])
+def test_network_changes_are_refused_before_writing(run_dir, capsys, change, key):
+    err = refused(run_dir, capsys, "--set", change)
+    assert key in err and "--resume" in err
+
+
+def swap_latest(run_dir, state) -> dict:
+    """Replace every checkpoint with ``state``; returns the originals to put back."""
+    d = run_dir / "checkpoints"
+    saved = {p: p.read_bytes() for p in d.glob("*.pt")}
+    for p in saved:
+        p.unlink()
+    ckpt.atomic_save(state, d / ckpt.LATEST)
+    return saved
+
+
+def restore(run_dir, saved) -> None:
+    (run_dir / "checkpoints" / ckpt.LATEST).unlink()
+    for p, b in saved.items():
+        p.write_bytes(b)
+
+
+def test_exported_policies_and_other_states_are_refused(run_dir, capsys):
+    good = ckpt.load_checkpoint(run_dir / "checkpoints" / ckpt.LATEST)
+    other = Learner(envsim.CameraConfig().spec,
+                    C.PPOConfig(encoder="stacked")).state_dict()  # another architecture
+    cases = {
+        "exported": slim_state(good),
+        "empty trainer": {**good, "trainer": {}},
+        "other architecture": {**good, "learner": other},
+        "bad counters": {**good, "trainer": {**good["trainer"], "counters": {"update": "abc"}}},
+    }
+    for name, state in cases.items():
+        saved = swap_latest(run_dir, state)
+        try:
+            err = refused(run_dir, capsys)
+            assert "checkpoint" in err, name
+        finally:
+            restore(run_dir, saved)
+
+
+def test_the_run_still_resumes_after_refusals(run_dir, capsys):
+    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps", "32"]) == 0
+    state = ckpt.load_checkpoint(run_dir / "checkpoints" / ckpt.LATEST)
+    assert state["learner"]["agent_steps"] >= 32
+    assert all(torch.isfinite(v).all() for v in state["learner"]["net"].values()
+               if v.is_floating_point())
