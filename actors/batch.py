@@ -43,6 +43,11 @@ MAX_ENVS = 4096
 MAX_AGENTS = 1024
 MAX_SLOTS = 65_536  # slots travel as uint16
 MAX_WIRE_BYTES = 1 << 30
+# Maps and arrays in one batch: a real one has ~70 (the top level, header, counts, and a list
+# and a shape per array). Counted before msgpack builds anything, so a nested-container bomb
+# costs constant memory.
+MAX_CONTAINERS = 1024
+MAX_CONTAINER_LEN = 64  # entries of one map or array (as unpackb's max_map/array_len)
 MAX_ABS_ID = 1 << 62
 # Physical bounds of every float array (generous multiples of the env's own limits: speeds of
 # at most 1 m/s and pi/2 rad/s, arenas of at most 100 m with robots parked outside, rewards of
@@ -274,6 +279,7 @@ def _decode(b: Any) -> TrajectoryBatch:
         raise BatchFormatError(f"batch must be bytes, got {type(b).__name__}")
     if len(b) > MAX_WIRE_BYTES:
         raise BatchFormatError(f"batch is {len(b)} bytes, over the {MAX_WIRE_BYTES}-byte limit")
+    _check_containers(b)
     try:
         obj = msgpack.unpackb(
             b,
@@ -282,8 +288,8 @@ def _decode(b: Any) -> TrajectoryBatch:
             strict_map_key=True,
             max_bin_len=MAX_WIRE_BYTES,
             max_str_len=1024,
-            max_array_len=64,
-            max_map_len=64,
+            max_array_len=MAX_CONTAINER_LEN,
+            max_map_len=MAX_CONTAINER_LEN,
             max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several types
@@ -326,6 +332,67 @@ def _decode(b: Any) -> TrajectoryBatch:
     _check_semantics(batch)
     batch.nbytes_wire = len(b)
     return batch
+
+
+# msgpack type bytes -> (bytes of length prefix, fixed payload bytes) for the skippable types
+_SIZED = {0xc4: (1, 0), 0xc5: (2, 0), 0xc6: (4, 0),  # bin
+          0xd9: (1, 0), 0xda: (2, 0), 0xdb: (4, 0),  # str
+          0xc7: (1, 1), 0xc8: (2, 1), 0xc9: (4, 1)}  # ext (+ its type byte)
+_FIXED = {0xc0: 0, 0xc2: 0, 0xc3: 0, 0xca: 4, 0xcb: 8, 0xcc: 1, 0xcd: 2, 0xce: 4, 0xcf: 8,
+          0xd0: 1, 0xd1: 2, 0xd2: 4, 0xd3: 8, 0xd4: 2, 0xd5: 3, 0xd6: 5, 0xd7: 9, 0xd8: 17}
+_CONTAINER = {0xdc: (2, 1), 0xdd: (4, 1), 0xde: (2, 2), 0xdf: (4, 2)}  # (len bytes, items per)
+
+
+def _check_containers(b: bytes | bytearray) -> None:
+    """Walk the msgpack structure without building it and refuse more than
+    ``MAX_CONTAINERS`` maps/arrays or one longer than ``MAX_CONTAINER_LEN``: a tree of
+    nested containers under any key would otherwise make unpackb allocate ~70x its size."""
+    mv = memoryview(b)
+    n, pos, pending, containers = len(mv), 0, 1, 0
+
+    def read_len(k: int) -> int:
+        nonlocal pos
+        if pos + k > n:
+            raise BatchFormatError("batch is not valid msgpack: truncated")
+        v = int.from_bytes(mv[pos:pos + k], "big")
+        pos += k
+        return v
+
+    while pending:
+        if pos >= n:
+            raise BatchFormatError("batch is not valid msgpack: truncated")
+        t = mv[pos]
+        pos += 1
+        pending -= 1
+        if t <= 0x7f or t >= 0xe0:
+            continue
+        if 0x80 <= t <= 0x9f or t in _CONTAINER:
+            if t <= 0x8f:
+                length, per = t & 0x0f, 2
+            elif t <= 0x9f:
+                length, per = t & 0x0f, 1
+            else:
+                k, per = _CONTAINER[t]
+                length = read_len(k)
+            containers += 1
+            if containers > MAX_CONTAINERS or length > MAX_CONTAINER_LEN:
+                raise BatchFormatError(
+                    f"batch has more than {MAX_CONTAINERS} maps/arrays or one with more than "
+                    f"{MAX_CONTAINER_LEN} entries; a batch has about 70 (nested containers "
+                    "are not part of the format)")
+            pending += per * length
+        elif 0xa0 <= t <= 0xbf:
+            pos += t & 0x1f
+        elif t in _SIZED:
+            k, extra = _SIZED[t]
+            size = read_len(k)  # (read first: it moves pos past the length prefix)
+            pos += size + extra
+        elif t in _FIXED:
+            pos += _FIXED[t]
+        else:
+            raise BatchFormatError(f"batch is not valid msgpack: type byte 0x{t:02x}")
+    if pos > n:
+        raise BatchFormatError("batch is not valid msgpack: truncated")
 
 
 def _check_keys(where: str, d: dict, expected: set[str] | frozenset[str]) -> None:
