@@ -140,8 +140,9 @@ class PolicyNet(nn.Module):
         frame_features: int = DEFAULT_FRAME_FEATURES,
     ):
         super().__init__()
-        if not math.isfinite(init_log_std) or not -20.0 <= init_log_std <= 2.0:
-            raise ValueError(f"init_log_std={init_log_std!r}; allowed finite values in [-20, 2]")
+        if not math.isfinite(init_log_std) or not -10.0 <= init_log_std <= 2.0:
+            # the same bounds as learner.config's ppo.init_log_std
+            raise ValueError(f"init_log_std={init_log_std!r}; allowed finite values in [-10, 2]")
         if encoder not in ENCODERS:
             raise ValueError(f"encoder={encoder!r}; allowed: {' | '.join(ENCODERS)}")
         if isinstance(frame_features, bool) or not isinstance(frame_features, int) or not (

@@ -30,5 +30,10 @@ def append_row(section: str, header: list[str], row: list[str], command: str) ->
         head, rest = text.split(title, 1)
         nxt = rest.find("\n## ")
         body, tail = (rest, "") if nxt < 0 else (rest[:nxt], rest[nxt:])
-        text = head + title + body.rstrip() + "\n" + line + "\n" + tail
+        # Under the section's last table row, so notes written after the table stay after it.
+        lines = body.rstrip().split("\n")
+        rows = [i for i, x in enumerate(lines) if x.startswith("|")]
+        at = rows[-1] + 1 if rows else len(lines)
+        lines.insert(at, line)
+        text = head + title + "\n".join(lines) + "\n" + tail
     BENCHMARKS_MD.write_text(text)

@@ -123,7 +123,7 @@ class PPOConfig:
     normalize_advantages: bool = _f(True, "normalise advantages per minibatch", "bool")
     learn_std: bool = _f(True, "learn a state-independent log-std (else fixed)", "bool")
     init_log_std: float = _f(-1.0, "initial (or fixed) log-std of both action dimensions",
-                             "float", lo=-10.0, hi=2.0)
+                             "float", lo=-10.0, hi=2.0)  # actors.PolicyNet's own bound
     encoder: str = _f("stacked", "depth encoder: stacked (the history as conv channels, the "
                       "paper's) | per_frame (each frame encoded once, an MLP fuses the last "
                       "history frames' features)", "str", choices=("stacked", "per_frame"))
@@ -185,7 +185,7 @@ class EnvSection:
     scenario_kwargs: dict = _f({}, "options of the scenario generator, e.g. jitter = true",
                                "table")
     max_steps: int = _f(1000, "episode truncation (the paper's Max Timesteps)", "int",
-                        lo=1, hi=10**7)
+                        lo=1, hi=1_000_000)  # envsim.EnvConfig's own bound
     collision_ends: str = _f("episode", "a collision ends the episode for every robot of the "
                              "env (the paper) or only for the robot that collided",
                              "str", choices=COLLISION_ENDS)

@@ -82,6 +82,48 @@ def test_reward_scale_scales_the_reward_part_of_the_targets(batches):
     assert not np.allclose(ret01, ret1)
 
 
+def test_truncated_and_fragment_end_rows_bootstrap_with_the_acting_value(batches):
+    """A cut row's target is r + gamma * V(next obs) with the value the actor computed for
+    the observation after it (boot_value); a terminal row's is r alone. A regression that
+    bootstrapped cut rows with 0 fails here."""
+    from actors.batch import needs_bootstrap
+
+    gamma = 0.9
+    seen_truncated = 0
+    for b in batches:
+        _, ret = advantages_and_returns(b, gamma, 0.95)
+        boot = dict(zip(b.boot_row.tolist(), b.boot_value.tolist(), strict=True))
+        cut = needs_bootstrap(b.slot, b.terminated, b.truncated)
+        assert set(np.flatnonzero(cut).tolist()) == set(boot)
+        for i in np.flatnonzero(cut):
+            np.testing.assert_allclose(ret[i], b.reward[i] + gamma * boot[i], rtol=1e-5,
+                                       atol=1e-6)
+            assert abs(boot[i]) > 0  # a real value, so 0 would be caught
+        seen_truncated += int(b.truncated.sum())
+        t = np.flatnonzero(b.terminated)
+        np.testing.assert_allclose(ret[t], b.reward[t], rtol=1e-6)
+    assert seen_truncated > 0
+
+
+def test_an_update_raises_the_log_prob_of_positive_advantage_actions(batches):
+    # a fixed std, so only the means move (a shrinking std raises every nearby action's)
+    learner = Learner(envsim.CameraConfig().spec, small_ppo(epochs=4, learn_std=False),
+                      seed=0)
+    s = flatten(batches, 0.99, 0.95)
+    d = learner._to_device(s)
+    rows = torch.arange(s.n)
+    with torch.no_grad():
+        before = learner.evaluate_rows(d, rows)[0].numpy()
+    learner.train(batches)
+    with torch.no_grad():
+        after = learner.evaluate_rows(d, rows)[0].numpy()
+    gain = after - before
+    pos, neg = s.advantages > 0, s.advantages < 0
+    assert pos.any() and neg.any()
+    assert gain[pos].mean() > gain[neg].mean()
+    assert float(np.mean(s.advantages * gain)) > 0  # the surrogate PPO ascends
+
+
 def test_train_changes_weights_and_bumps_version(batches):
     spec = envsim.CameraConfig().spec
     learner = Learner(spec, small_ppo(), seed=0)

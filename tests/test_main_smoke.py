@@ -78,8 +78,13 @@ def test_two_ray_actors_train_three_updates(tmp_path):
             assert k in r, k
         assert r["bad_batches"] == 0 and r["actor_restarts"] == 0
         assert r["batch_bytes_per_agent_step"] > 0 and r["agent_steps_per_s"] > 0
-        assert np.isfinite(r["losses/approx_kl"]) and r["policy_lag_mean"] >= 0
+        assert np.isfinite(r["losses/approx_kl"])
+        # accepted batches are never from the future nor staler than max_policy_lag
+        assert 0 <= r["policy_lag_mean"] <= r["policy_lag_max"] <= cfg.rollout.max_policy_lag
+        assert r["learner/frames_per_sample"] < 10  # the default per-frame encoder shares frames
     assert [r["update"] for r in rows] == list(range(1, len(rows) + 1))
+    # where the actors' time goes reaches the metrics once they answer a stats call
+    assert any(r.get("actors/infer_ms_per_step", 0) > 0 for r in rows)
     assert rows[-1]["agent_steps"] >= 96
 
     actors = json.loads((run_dir / "actors.json").read_text())
