@@ -112,6 +112,23 @@ ds_validate() {
         "that has ray installed (pip install .)"
 }
 
+# Token authentication exists from Ray 2.52 on; an older Ray ignores RAY_AUTH_MODE and
+# would start a cluster anyone on the network can submit jobs to.
+DS_MIN_RAY_FOR_TOKEN="2.52"
+ds_check_ray_version() {
+    [[ $RAY_AUTH_MODE == token ]] || return 0
+    local version
+    version=$("$RAY_BIN" --version 2>/dev/null | grep -oE '[0-9]+\.[0-9]+(\.[0-9]+)?' | head -n1)
+    [[ -n $version ]] || ds_die "could not read the Ray version from '$RAY_BIN --version'"
+    local lowest
+    lowest=$(printf '%s\n%s\n' "$DS_MIN_RAY_FOR_TOKEN" "$version" | sort -V | head -n1)
+    if [[ $lowest != "$DS_MIN_RAY_FOR_TOKEN" ]]; then
+        ds_die "Ray $version has no token authentication (RAY_AUTH_MODE=token needs" \
+            ">= $DS_MIN_RAY_FOR_TOKEN); pip install 'ray[default]>=$DS_MIN_RAY_FOR_TOKEN'," \
+            "or set RAY_AUTH_MODE=disabled on a trusted, isolated machine"
+    fi
+}
+
 # Parse the flags both scripts share. Sets EXTRA_ARGS to what follows `--`; a
 # flag only one script takes goes to that script's ds_parse_role_arg, which sets
 # DS_SHIFT to the number of words it used.
@@ -188,6 +205,7 @@ ds_node_args() {
 # Run `ray start` in a new session so every process it leaves behind shares one
 # process group, recorded in TEMP_DIR/depthswarm-node.pgid for stop-node.sh.
 ds_launch() { # ray start arguments...
+    ds_check_ray_version
     mkdir -p "$TEMP_DIR"
     if [[ "$BLOCK" == 1 ]]; then
         exec "$RAY_BIN" start "$@" --block

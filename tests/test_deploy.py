@@ -323,6 +323,29 @@ def test_start_head_rejects_bad_settings_before_starting_ray(tmp_path: Path, ext
     assert "error:" in res.stderr and next(iter(extra.values())) in res.stderr
 
 
+@pytest.mark.parametrize("version,refused", [("2.40.0", True), ("2.51.9", True),
+                                              ("2.52.0", False), ("2.61.0", False)])
+def test_token_auth_needs_a_ray_that_has_it(tmp_path: Path, version: str, refused: bool):
+    """An older Ray ignores RAY_AUTH_MODE=token: the scripts refuse to start it unprotected."""
+    import tempfile
+
+    fake = tmp_path / "ray"
+    short_tmp = tempfile.mkdtemp(prefix="dsv", dir="/tmp")  # Ray's socket-path limit
+    # --version reports `version`; `ray start` fails with 1, so a start attempt is visible
+    fake.write_text("#!/bin/bash\nif [[ $1 == --version ]]; then\n"
+                    f'  echo "ray, version {version}"\n  exit 0\nfi\nexit 1\n')
+    fake.chmod(0o755)
+    res = run_script("start-head.sh", env=script_env(
+        RAY_BIN=str(fake), HOME=str(tmp_path), RAY_AUTH_TOKEN="a" * 32,
+        TEMP_DIR=short_tmp))
+    if refused:
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert version in res.stderr and "2.52" in res.stderr
+    else:  # the version passes; the (fake) `ray start` itself fails
+        assert res.returncode == 1, res.stdout + res.stderr
+        assert "token authentication" not in res.stderr
+
+
 def test_start_worker_refuses_without_the_heads_token(tmp_path: Path):
     env = no_ray_env(
         tmp_path,
