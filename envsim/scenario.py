@@ -339,6 +339,7 @@ def _validate(s: ScenarioSpec) -> None:
     for name, v in asdict(s.noise).items():
         if not 0.0 <= v <= 2.0:
             raise ScenarioError(f"noise.{name}={v!r} is out of range; allowed 0..2")
+    _validate_noise(s, starts)
     for i, o in enumerate(s.obstacles):
         for axis, v in zip("xy", o.center, strict=True):
             if not abs(v) <= half:
@@ -375,13 +376,50 @@ def _validate(s: ScenarioSpec) -> None:
         # Disks of diameter min_spacing around every start must fit the usable floor (the
         # densest packing covers ~91 %): an impossible layout fails here, not after 16 s of
         # rejection sampling in every reset.
-        usable = (2 * (half - rl.margin_m)) ** 2
+        usable = (2 * (half - rl.margin_m)) ** 2 - sum(
+            4 * o.half_size[0] * o.half_size[1] if isinstance(o, BoxObstacle)
+            else math.pi * o.radius_m ** 2 for o in s.obstacles)
         need = rl.n_robots * math.pi * (rl.min_spacing_m / 2) ** 2 / 0.9069
         if need > usable:
             raise ScenarioError(
                 f"random layout of {rl.n_robots} robots {rl.min_spacing_m} m apart needs "
                 f"{need:.1f} m^2 but the arena leaves {usable:.1f} m^2 inside the margin; "
                 "lower random.n_robots or random.min_spacing_m, or enlarge arena_side_m")
+
+
+def _validate_noise(s: ScenarioSpec, starts: np.ndarray) -> None:
+    """The per-episode jitter must not be able to push a start or goal out of the arena, two
+    starts into each other, or a start or goal into an obstacle (the worst case of the
+    uniform per-axis jitter is checked, so no episode can draw an unusable scene)."""
+    nz, r, half = s.noise, C.ROBOT_RADIUS_M, s.arena_side_m / 2.0
+    for i, rob in enumerate(s.robots):
+        for key, pt, n in (("start", rob.start[:2], nz.start_xy_m),
+                           ("goal", rob.goal, nz.goal_xy_m)):
+            if n == 0:
+                continue
+            reach = max(abs(v) for v in pt) + n
+            if reach > half - r:
+                raise ScenarioError(
+                    f"noise.{key}_xy_m={n!r} can push robots[{i}].{key}={list(pt)} outside the "
+                    f"arena ({reach:.3f} m from the centre, allowed {half - r:.3f}); lower the "
+                    "noise or move the robot inward")
+            for j, o in enumerate(s.obstacles):
+                gap = obstacle_gap_m(pt, o) - math.sqrt(2.0) * n
+                if gap <= r:
+                    raise ScenarioError(
+                        f"noise.{key}_xy_m={n!r} can push robots[{i}].{key}={list(pt)} into "
+                        f"obstacles[{j}] (worst case {gap:.3f} m from its surface, need more "
+                        f"than the robot radius {r:.3f} m)")
+    n = nz.start_xy_m
+    if n > 0:
+        for i in range(len(starts)):
+            for j in range(i):
+                d = float(np.linalg.norm(starts[i] - starts[j])) - 2.0 * math.sqrt(2.0) * n
+                if d <= 2 * r:
+                    raise ScenarioError(
+                        f"noise.start_xy_m={n!r} can push robots[{i}].start and robots[{j}]"
+                        f".start into each other (worst case {d:.3f} m apart, need more than "
+                        f"{2 * r:.3f} m)")
 
 
 def obstacle_gap_m(p: Any, o: Obstacle) -> float:

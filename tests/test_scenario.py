@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import envsim
+from envsim.constants import ROBOT_RADIUS_M
 from envsim.scenario import scenario_from_dict
 
 EXAMPLE = """
@@ -157,3 +158,37 @@ def test_non_utf8_scene_and_mix_files_give_a_clear_error(tmp_path):
     for load in (envsim.load_scenario, envsim.load_mix, envsim.load_curriculum):
         with pytest.raises(envsim.ScenarioError, match="is not valid TOML"):
             load(p)
+
+
+def test_noise_that_could_push_robots_out_or_together_is_rejected_at_load():
+    """The worst case of the per-episode jitter is checked when the scene loads, so no
+    episode can draw a start outside the arena, two overlapping starts or a start inside an
+    obstacle (issue 10, item 7)."""
+    rs = envsim.RobotSpec
+    big = envsim.NoiseSpec(start_xy_m=0.5, goal_xy_m=0.5)
+    with pytest.raises(envsim.ScenarioError, match=r"noise.start_xy_m.*outside the arena"):
+        envsim.ScenarioSpec("n", (rs((4.5, 0.0, 0.0), (-3.0, 0.0)),), 10.0, noise=big)
+    with pytest.raises(envsim.ScenarioError, match=r"noise.goal_xy_m.*outside the arena"):
+        envsim.ScenarioSpec("n", (rs((0.0, 0.0, 0.0), (4.6, 0.0)),), 10.0,
+                            noise=envsim.NoiseSpec(goal_xy_m=0.3))
+    with pytest.raises(envsim.ScenarioError, match=r"into each other"):
+        envsim.ScenarioSpec("n", (rs((0.0, 0.0, 0.0), (3.0, 0.0)),
+                                  rs((0.0, 1.0, 0.0), (3.0, 2.0))), 10.0, noise=big)
+    cyl = envsim.CylinderObstacle((2.0, 0.0), 0.5)
+    with pytest.raises(envsim.ScenarioError, match=r"noise.goal_xy_m.*obstacles\[0\]"):
+        envsim.ScenarioSpec("n", (rs((-3.0, 0.0, 0.0), (2.8, 0.0)),), 10.0, obstacles=(cyl,),
+                            noise=envsim.NoiseSpec(goal_xy_m=0.2))
+    # the same scenes without (or with small) noise load, and their episodes stay valid
+    ok = envsim.ScenarioSpec("n", (rs((0.0, 0.0, 0.0), (3.0, 0.0)),
+                                   rs((0.0, 1.0, 0.0), (3.0, 2.0))), 10.0,
+                             noise=envsim.NoiseSpec(start_xy_m=0.1))
+    for seed in range(20):
+        starts = ok.sample(np.random.default_rng(seed))[0]
+        assert np.linalg.norm(starts[0, :2] - starts[1, :2]) > 2 * ROBOT_RADIUS_M
+
+
+def test_obstacles_that_cover_a_random_layouts_floor_are_rejected_at_load():
+    wall = envsim.BoxObstacle((0.0, 0.0), (3.5, 3.5), 0.0)  # 49 of the 64 usable m^2
+    with pytest.raises(envsim.ScenarioError, match=r"random.n_robots"):
+        envsim.ScenarioSpec("r", (), 10.0, obstacles=(wall,),
+                            random=envsim.RandomLayout(20, 1.5, 1.0))
