@@ -98,3 +98,64 @@ def test_checkpoint_with_nan_weights_is_refused_and_resume_falls_back(tmp_path, 
         ckpt.load_checkpoint(tmp_path / ckpt.numbered_name(2))
     got, path, skipped = ckpt.load_latest(tmp_path)
     assert got["update"] == 1 and len(skipped) == 2  # latest.pt and ckpt 2 both refused
+
+
+POISON = [("logp", -200.0), ("reward", 3.4e38), ("value", 3.4e38), ("velocity", 3.4e38),
+          ("action", 1e30)]
+
+
+@pytest.mark.slow
+def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path):
+    """A real 2-actor Ray run where every batch of actor 0 carries one of item 1's values
+    (rewritten on the wire, as a compromised actor would send them): training completes, the
+    weights stay finite, the bad batches are counted and actor 1's batches are trained on."""
+    import json
+
+    import numpy as np
+    import ray
+
+    from learner.collect import OK, RayCollector
+    from learner.display import Display
+    from learner.main import actor_env_vars
+    from learner.rundir import RunDir
+    from learner.trainer import Trainer
+
+    class Poisoning(RayCollector):
+        poisoned = 0
+
+        def wait(self):
+            res = super().wait()
+            if res.actor == 0 and res.kind == OK:
+                name, value = POISON[self.poisoned % len(POISON)]
+                res.payload = poisoned(TrajectoryBatch.from_bytes(res.payload), name, value)
+                self.poisoned += 1
+            return res
+
+    cfg = C.resolve("default", None, {
+        "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 8},
+        "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
+        "env": {"scenario": "square"},
+        "run": {"run_dir": str(tmp_path / "run"), "total_steps": 160, "eval_every": 0}})
+    env_cfg, spec = C.build_env(cfg.env)
+    run = RunDir(cfg.run.run_dir)
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        col = Poisoning(2, lambda i: dict(
+            actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1, fragment_steps=8, seed=i,
+            policy_config=C.policy_options(cfg.ppo)), actor_env_vars(cfg))
+        summary = Trainer(cfg, run, learner, col, 10.0, Display(1, enabled=False)).train()
+        col.shutdown()
+    finally:
+        ray.shutdown()
+    assert summary["agent_steps"] >= 160 and summary["skipped_updates"] == 0
+    assert summary["bad_batches"] == col.poisoned >= len(POISON)  # every poisoned one caught
+    rows = run.read_metrics()
+    assert rows[-1]["bad_batches"] == summary["bad_batches"]
+    state = ckpt.load_checkpoint(run.checkpoints / ckpt.LATEST)  # refuses non-finite weights
+    assert all(torch.isfinite(v).all() for v in state["learner"]["net"].values()
+               if v.is_floating_point())
+    assert all(np.isfinite(r["losses/approx_kl"]) for r in rows)
+    actors = json.loads(run.actors.read_text())["actors"]
+    assert actors[1]["stats"]["agent_steps"] >= 160  # the good actor's work was trained on
