@@ -3,10 +3,10 @@
 Every variant runs the same update (the default preset's PPO: per-frame encoder, segment
 minibatches, ``--samples`` rows of real batches copied from one collected fragment, as in
 ``learner_throughput.py``) and reports samples/s (rows x epochs per second, best of
-``--repeats``) and its ratio to the untouched default measured in the same run:
+``--repeats``) and its ratio to the untouched default timed right before it:
 
-- ``1 thread`` / ``2 threads``: ``torch.set_num_threads`` of the learner (the default uses
-  torch's default, one per core);
+- ``1 thread``: ``torch.set_num_threads(1)`` for the learner (the default uses torch's
+  default, one per core);
 - ``channels-last``: the net's conv weights in ``torch.channels_last`` memory format;
 - ``oneDNN off``: ``torch.backends.mkldnn`` disabled (on by default in CPU builds);
 - ``torch.compile``: the per-frame conv stack compiled (the compile time is reported apart,
@@ -81,16 +81,19 @@ def main() -> None:
 
     variants = [("1 thread", threads_to(1)), ("channels-last", channels_last),
                 ("depth mm on device", mm_on_device), ("torch.compile (conv)", compiled)]
-    base, base_first = rate(batches, ppo, args.repeats)
-    rows = [(f"none ({threads} threads)", base, base_first)]
+    # Each variant is timed right after its own baseline run, so a load that drifts on a shared
+    # machine moves both; the ratio is variant / that baseline.
+    rows = []
     for name, setup in variants:
+        base, _ = rate(batches, ppo, args.repeats)
         r, first = rate(batches, ppo, args.repeats, setup)
         torch.set_num_threads(threads)
-        rows.append((name, r, first))
+        rows.append((name, r, first, base))
+    base, _ = rate(batches, ppo, args.repeats)
     with torch.backends.mkldnn.flags(enabled=False):
         r, first = rate(batches, ppo, args.repeats)
-    rows.append(("oneDNN off", r, first))
-    for name, r, first in rows:
+    rows.append(("oneDNN off", r, first, base))
+    for name, r, first, base in rows:
         print(f"{name:>24}: {r:7.0f} samples/s  ratio {r / base:.2f}  "
               f"(first update {first:.1f} s)")
         if not args.no_append:
