@@ -53,6 +53,7 @@ Examples::
     python -m learner.evaluate --policy orca --scenario bottleneck --episodes 20
     python -m learner.evaluate --policy policies/default.pt --suite standard --json std.json
     python -m learner.evaluate --policy runs/exp1 --suite validation --split validation
+    python -m learner.evaluate --policy square_v1.onnx --sensor 640x480@57 --scenario square
 """
 
 from __future__ import annotations
@@ -152,10 +153,15 @@ def _env_config(cfg: C.TrainConfig | None, max_steps: int,
 
 
 def resolve_policy(policy: Any) -> Policy:
-    """``"straight"`` / ``"orca"``, a checkpoint path or run directory, a ``PolicyNet``, a
+    """``"straight"`` / ``"orca"``, a checkpoint path or run directory, an exported ``.onnx``
+    policy (run through the robot runtime, :mod:`learner.runtime_eval`), a ``PolicyNet``, a
     controller object (``reset(env)``, ``act(env)``) or a :class:`Policy`."""
     if isinstance(policy, Policy):
         return policy
+    if isinstance(policy, str | Path) and str(policy).endswith(".onnx"):
+        from learner.runtime_eval import load_onnx_policy
+
+        return load_onnx_policy(policy)
     if isinstance(policy, PolicyNet):
         return Policy("PolicyNet", net=policy)
     if hasattr(policy, "act") and hasattr(policy, "reset"):
@@ -583,8 +589,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:" + __doc__.split("Examples::", 1)[1])
     p.add_argument("--policy", required=True,
-                   help=f"a checkpoint file, a run directory, or a baseline: "
-                        f"{' | '.join(CONTROLLERS)}")
+                   help=f"a checkpoint file, a run directory, an exported .onnx policy (run "
+                        f"through the robot runtime), or a baseline: {' | '.join(CONTROLLERS)}")
+    p.add_argument("--sensor", default=None, metavar="WxH@HFOV",
+                   help="with an .onnx policy: render sensor-like frames of this size and "
+                        "horizontal FOV (degrees, square pixels), e.g. 640x480@57, for the "
+                        "runtime to crop or pad and resample (default: the policy's camera)")
     p.add_argument("--scenario", default=None,
                    help="square | circle | random, a scene family (swap | bottleneck | "
                         "corridor | crossing), a mix (generalist) or a TOML scene or mix "
@@ -663,6 +673,16 @@ def main(argv: list[str] | None = None) -> int:
     suite_run = args.suite is not None
     try:
         _check_cli(args)
+        if str(args.policy).endswith(".onnx") and not args.deterministic:
+            raise EvaluationError("--stochastic does not apply to an .onnx policy: the robot "
+                                  "runtime acts with the Gaussian's mean")
+        if args.sensor is not None:
+            if not str(args.policy).endswith(".onnx"):
+                raise EvaluationError(f"--sensor {args.sensor} needs an exported .onnx "
+                                      f"--policy (the robot runtime); got {args.policy!r}")
+            from learner.runtime_eval import load_onnx_policy
+
+            args.policy = load_onnx_policy(args.policy, sensor=args.sensor)
         if bar is not None:
             bar.start()
         if suite_run:

@@ -1,0 +1,165 @@
+"""The observation contract an exported policy carries in its ONNX ``metadata_props``.
+
+``python -m learner.export CKPT --onnx policy.onnx`` writes three metadata entries:
+
+- ``depthswarm.format``: ``"depthswarm.policy.onnx"``;
+- ``depthswarm.contract``: a JSON object, format version :data:`FORMAT_VERSION`, with the
+  keys below (all numbers in SI units: metres, radians, seconds);
+- ``depthswarm.config_toml``: the resolved training config of the source checkpoint (what
+  ``learner.evaluate`` needs to rebuild the training env; the runtime does not read it).
+
+The contract (``docs/contracts.md`` has an example)::
+
+    depth:   width, height, hfov_deg, vfov_deg, min_range_m, max_range_m, history,
+             quantum_m, render_scale, no_return ("max_range_m"), order ("oldest first")
+    inputs:  {"depth_m": [batch, history, height, width], "velocity": [batch, 2],
+              "goal": [batch, 2]}          float32; velocity = previous [m/s, rad/s],
+                                           goal = [distance m, bearing rad] in the robot frame
+    outputs: ["action", "log_std"]         action = the Gaussian's mean, [m/s, rad/s]
+    scaling: depth_divisor_m, velocity_divisor [2], goal_scale_m, goal_bearing ("sin, cos")
+             (applied inside the graph: feed raw metres and radians)
+    action:  low [2], high [2], names
+    control: dt_s, goal_radius_m
+    policy:  encoder ("stacked" | "per_frame"), frame_features, learn_std
+    source:  checkpoint, update, agent_steps, sha256
+    camera_mount: height_m, forward_m
+
+This module is numpy-free and reads the JSON only; :mod:`runtime.policy` gets the metadata
+from onnxruntime.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+FORMAT = "depthswarm.policy.onnx"
+FORMAT_VERSION = 1
+KEY_FORMAT = "depthswarm.format"
+KEY_CONTRACT = "depthswarm.contract"
+KEY_CONFIG = "depthswarm.config_toml"
+INPUT_NAMES = ("depth_m", "velocity", "goal")
+OUTPUT_NAMES = ("action", "log_std")
+ENCODERS = ("stacked", "per_frame")
+
+
+class ContractError(ValueError):
+    """An ONNX file has no (or a malformed) depthswarm observation contract."""
+
+
+@dataclass(frozen=True)
+class Contract:
+    """What a policy expects: its depth image, history, ranges, action box and control rate."""
+
+    width: int
+    height: int
+    hfov_deg: float
+    min_range_m: float
+    max_range_m: float
+    history: int
+    action_low: tuple[float, float]
+    action_high: tuple[float, float]
+    dt_s: float
+    goal_radius_m: float
+    encoder: str
+    render_scale: int = 1
+    source_checkpoint: str = ""
+    source_update: int | None = None
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def vfov_deg(self) -> float:
+        """Vertical field of view of the policy's pinhole camera (square pixels)."""
+        half = math.radians(self.hfov_deg) / 2.0
+        return math.degrees(2.0 * math.atan(math.tan(half) * self.height / self.width))
+
+    @property
+    def min_range_mm(self) -> int:
+        return round(self.min_range_m * 1000)
+
+    @property
+    def max_range_mm(self) -> int:
+        return round(self.max_range_m * 1000)
+
+    @classmethod
+    def from_metadata(cls, meta: dict[str, str], source: str = "<model>") -> Contract:
+        """Parse and check the metadata map of an exported model; raises
+        :class:`ContractError` naming ``source``, the key and what is expected."""
+        how = ("export one with `python -m learner.export CKPT --onnx OUT.onnx`")
+        if meta.get(KEY_FORMAT) != FORMAT or KEY_CONTRACT not in meta:
+            raise ContractError(
+                f"{source}: no depthswarm observation contract in the ONNX metadata "
+                f"(metadata keys: {sorted(meta) or 'none'}; expected {KEY_FORMAT!r} = "
+                f"{FORMAT!r} and {KEY_CONTRACT!r}); {how}")
+        try:
+            raw = json.loads(meta[KEY_CONTRACT])
+        except json.JSONDecodeError as e:
+            raise ContractError(f"{source}: {KEY_CONTRACT} is not valid JSON: {e}") from None
+        return cls.from_dict(raw, source)
+
+    @classmethod
+    def from_dict(cls, raw: Any, source: str = "<model>") -> Contract:
+        """The contract of a parsed ``depthswarm.contract`` JSON object."""
+        def get(path: str, kind: type | tuple[type, ...], lo: float | None = None,
+                hi: float | None = None) -> Any:
+            node: Any = raw
+            for part in path.split("."):
+                if not isinstance(node, dict) or part not in node:
+                    raise ContractError(f"{source}: the contract lacks {path!r}")
+                node = node[part]
+            if isinstance(node, bool) or not isinstance(node, kind):
+                raise ContractError(f"{source}: contract {path}={node!r} has the wrong type; "
+                                    f"expected {kind}")
+            if lo is not None and not (lo <= node <= hi):
+                raise ContractError(f"{source}: contract {path}={node!r} is out of range; "
+                                    f"allowed {lo}..{hi}")
+            return node
+
+        if not isinstance(raw, dict):
+            raise ContractError(f"{source}: the contract must be a JSON object")
+        version = raw.get("format_version")
+        if version != FORMAT_VERSION:
+            raise ContractError(f"{source}: contract format_version {version!r}; this runtime "
+                                f"reads {FORMAT_VERSION}")
+        num = (int, float)
+        width = get("depth.width", int, 8, 4096)
+        height = get("depth.height", int, 8, 4096)
+        hfov = float(get("depth.hfov_deg", num, 1.0, 179.0))
+        lo_m = float(get("depth.min_range_m", num, 0.0, 100.0))
+        hi_m = float(get("depth.max_range_m", num, 0.0, 100.0))
+        if not lo_m < hi_m:
+            raise ContractError(f"{source}: contract depth range {lo_m}..{hi_m} m is empty")
+        history = get("depth.history", int, 1, 64)
+        low = get("action.low", list)
+        high = get("action.high", list)
+        if (len(low) != 2 or len(high) != 2
+                or not all(isinstance(v, num) and math.isfinite(v) for v in low + high)
+                or not all(a < b for a, b in zip(low, high, strict=True))):
+            raise ContractError(f"{source}: contract action box low={low!r} high={high!r}; "
+                                "expected two finite [linear, angular] bounds with low < high")
+        encoder = get("policy.encoder", str)
+        if encoder not in ENCODERS:
+            raise ContractError(f"{source}: contract policy.encoder={encoder!r}; allowed: "
+                                f"{' | '.join(ENCODERS)}")
+        want = {"depth_m": [None, history, height, width], "velocity": [None, 2],
+                "goal": [None, 2]}
+        inputs = get("inputs", dict)
+        for name, shape in want.items():
+            got = inputs.get(name)
+            if not isinstance(got, list) or len(got) != len(shape) or any(
+                    s is not None and g != s for g, s in zip(got, shape, strict=True)):
+                raise ContractError(f"{source}: contract input {name} shape {got!r}; expected "
+                                    f"{['batch', *shape[1:]]}")
+        src = raw.get("source", {}) if isinstance(raw.get("source"), dict) else {}
+        update = src.get("update")
+        return cls(
+            width=width, height=height, hfov_deg=hfov, min_range_m=lo_m, max_range_m=hi_m,
+            history=history, action_low=(float(low[0]), float(low[1])),
+            action_high=(float(high[0]), float(high[1])),
+            dt_s=float(get("control.dt_s", num, 1e-3, 10.0)),
+            goal_radius_m=float(get("control.goal_radius_m", num, 0.0, 100.0)),
+            encoder=encoder, render_scale=get("depth.render_scale", int, 1, 64),
+            source_checkpoint=str(src.get("checkpoint", "")),
+            source_update=update if isinstance(update, int) else None, raw=raw)

@@ -1,0 +1,274 @@
+"""``python -m runtime.replay BAG``: run a policy over a recorded ROS 2 bag, offline.
+
+::
+
+    python -m runtime.replay run1_bag --policy policy.onnx \\
+        --depth-topic /camera/depth/image_raw --odom-topic /odom --goal-topic /goal_pose \\
+        --camera-info-topic /camera/depth/camera_info --out replay/ --twist-bag
+
+It reads the bag with ``rosbags`` (pure Python; no ROS install), feeds every depth image
+(``sensor_msgs/Image``, ``16UC1`` / ``mono16`` millimetres or ``32FC1`` metres), odometry
+(``nav_msgs/Odometry``) and goal (``geometry_msgs/PoseStamped``, in the odometry frame) to a
+:class:`runtime.StreamController` in the bag's time order, and ticks it at ``--rate`` Hz
+(default: the policy's own, 10 Hz) from the first message on: a tick at time ``t`` sees
+every message logged at or before ``t``, as the node's timer would. The sensor's geometry
+comes from ``--camera-info-topic`` (the first ``CameraInfo``) or ``--hfov`` [``--vfov``].
+
+Writes to ``--out``: ``commands.csv`` (``t_s``, bag time in seconds; ``linear_m_s``,
+``angular_rad_s``, ``status``, ``frame_age_s``, ``goal_distance_m``, ``goal_bearing_rad``),
+``commands.png`` (both velocities against time, stops shaded) and with ``--twist-bag`` a
+rosbag2 ``cmd_vel_bag/`` of ``geometry_msgs/Twist`` on ``--cmd-topic`` at the tick times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+from runtime import rosmsg
+from runtime.contract import ContractError
+from runtime.policy import METHODS, Model, Policy
+from runtime.preprocess import PADS, Camera, FrameError
+from runtime.stream import VELOCITY_SOURCES, StreamController, Tick
+
+IMAGE = "sensor_msgs/msg/Image"
+INFO = "sensor_msgs/msg/CameraInfo"
+ODOM = "nav_msgs/msg/Odometry"
+POSE = "geometry_msgs/msg/PoseStamped"
+TWIST = "geometry_msgs/msg/Twist"
+CSV_FIELDS = ("t_s", "linear_m_s", "angular_rad_s", "status", "frame_age_s",
+              "goal_distance_m", "goal_bearing_rad")
+
+
+class ReplayError(ValueError):
+    """A bag or an option cannot be replayed; the message says what and what is allowed."""
+
+
+def _rosbags():
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise ReplayError("the replay needs rosbags: pip install 'depthswarm-runtime[replay]' "
+                          "(or pip install rosbags)") from None
+    return AnyReader, get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _connection(reader, topic: str, types: tuple[str, ...], flag: str):
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
+        raise ReplayError(f"{flag} {topic!r} is not in the bag; its topics: {', '.join(have)}")
+    bad = [c.msgtype for c in conns if c.msgtype not in types]
+    if bad:
+        raise ReplayError(f"{flag} {topic!r} carries {bad[0]}; expected {' or '.join(types)}")
+    return conns
+
+
+def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: str,
+           goal_topic: str, out: str | Path, *, camera_info_topic: str | None = None,
+           hfov_deg: float | None = None, vfov_deg: float | None = None,
+           rate_hz: float | None = None, velocity_source: str = "command",
+           method: str = "auto", pad: str = "edge", twist_bag: bool = False,
+           cmd_topic: str = "/cmd_vel", plot: bool = True) -> list[Tick]:
+    """Replay ``bag`` through ``policy``; returns the ticks (also written under ``out``)."""
+    AnyReader, typestore = _rosbags()
+    bag = Path(bag)
+    if not bag.exists():
+        raise ReplayError(f"bag {str(bag)!r} does not exist (expected a rosbag2 directory)")
+    model = Model(policy)
+    period_ns = round(1e9 * (model.contract.dt_s if rate_hz is None else 1.0 / rate_hz))
+    if rate_hz is not None and not 0.1 <= rate_hz <= 1000:
+        raise ReplayError(f"--rate {rate_hz!r}; allowed 0.1..1000 Hz")
+    ticks: list[Tick] = []
+    tick_ns: list[int] = []  # exact tick times; Tick.t_s is a float
+
+    def tick(t_ns: int) -> None:
+        ticks.append(ctl.tick(t_ns * 1e-9))
+        tick_ns.append(t_ns)
+
+    with AnyReader([bag], default_typestore=typestore) as reader:
+        depth_c = _connection(reader, depth_topic, (IMAGE,), "--depth-topic")
+        odom_c = _connection(reader, odom_topic, (ODOM,), "--odom-topic")
+        goal_c = _connection(reader, goal_topic, (POSE,), "--goal-topic")
+        make_camera = _camera(reader, camera_info_topic, hfov_deg, vfov_deg)
+        ctl = StreamController(
+            lambda frame: Policy(model, make_camera(frame, model), method=method, pad=pad),
+            velocity_source)
+        odom_frame: str | None = None
+        next_tick: int | None = None
+        end = reader.end_time
+        for conn, t_ns, raw in reader.messages(connections=[*depth_c, *odom_c, *goal_c]):
+            if next_tick is None:
+                next_tick = t_ns
+            while next_tick < t_ns:
+                tick(next_tick)
+                next_tick += period_ns
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = rosmsg.stamp_s(msg.header) or t_ns * 1e-9
+            if conn.topic == depth_topic:
+                ctl.on_depth(rosmsg.image_to_array(msg), stamp)
+            elif conn.topic == odom_topic:
+                odom_frame = msg.header.frame_id
+                ctl.on_odometry(*rosmsg.odometry(msg), stamp)
+            else:
+                frame_id = msg.header.frame_id
+                if odom_frame and frame_id and frame_id != odom_frame:
+                    print(f"runtime.replay: warning: goal frame {frame_id!r} is not the "
+                          f"odometry frame {odom_frame!r}; using it as if it were",
+                          file=sys.stderr)
+                ctl.on_goal(*rosmsg.goal_xy(msg))
+        if ctl.policy is None:
+            raise ReplayError(f"--depth-topic {depth_topic!r} has no messages")
+        while next_tick <= end:
+            tick(next_tick)
+            next_tick += period_ns
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(ticks, tick_ns, out / "commands.csv")
+    if plot:
+        write_plot(ticks, out / "commands.png", title=f"{bag.name} through {Path(policy).name}")
+    if twist_bag:
+        write_twist_bag(ticks, tick_ns, out / "cmd_vel_bag", cmd_topic, typestore)
+    return ticks
+
+
+def _camera(reader, topic: str | None, hfov: float | None, vfov: float | None):
+    """A function of the first frame that gives the sensor's :class:`Camera`."""
+    if topic is not None:
+        if hfov is not None or vfov is not None:
+            raise ReplayError("give either --camera-info-topic or --hfov/--vfov, not both")
+        conns = _connection(reader, topic, (INFO,), "--camera-info-topic")
+        info = None
+        for conn, _, raw in reader.messages(connections=conns):
+            info = rosmsg.camera_from_info(reader.deserialize(raw, conn.msgtype))
+            break
+        if info is None:
+            raise ReplayError(f"--camera-info-topic {topic!r} has no messages")
+        return lambda frame, model: info
+    if hfov is not None:
+        return lambda frame, model: Camera.from_fov(frame.shape[1], frame.shape[0], hfov, vfov)
+    if vfov is not None:
+        raise ReplayError("--vfov needs --hfov")
+    return _default_camera
+
+
+def _default_camera(frame, model: Model) -> Camera:
+    c = model.contract
+    if frame.shape == (c.height, c.width):
+        return Camera.from_fov(c.width, c.height, c.hfov_deg)
+    raise ReplayError(f"depth frames are {frame.shape[1]}x{frame.shape[0]}, not the "
+                      f"policy's {c.width}x{c.height}: give the sensor's --hfov (and --vfov) "
+                      "or --camera-info-topic")
+
+
+def write_csv(ticks: list[Tick], tick_ns: list[int], path: Path) -> None:
+    """One row per tick; ``t_s`` printed exactly from the tick's nanoseconds."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_FIELDS)
+        for t, ns in zip(ticks, tick_ns, strict=True):
+            w.writerow([f"{ns // 10**9}.{ns % 10**9:09d}", repr(t.command.linear),
+                        repr(t.command.angular),
+                        t.status, "" if t.frame_age_s is None else f"{t.frame_age_s:.6f}",
+                        "" if t.goal_distance_m is None else f"{t.goal_distance_m:.6f}",
+                        "" if t.goal_bearing_rad is None else f"{t.goal_bearing_rad:.6f}"])
+
+
+def write_plot(ticks: list[Tick], path: Path, title: str = "") -> None:
+    """Linear and angular velocity against time; ticks that stopped shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = ticks[0].t_s if ticks else 0.0
+    t = [x.t_s - t0 for x in ticks]
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+    for ax, values, label in ((axes[0], [x.command.linear for x in ticks], "linear (m/s)"),
+                              (axes[1], [x.command.angular for x in ticks],
+                               "angular (rad/s)")):
+        ax.step(t, values, where="post")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        for x, tt in zip(ticks, t, strict=True):
+            if x.status not in ("ok", "held"):
+                ax.axvspan(tt, tt + (t[1] - t[0] if len(t) > 1 else 0.1), color="red",
+                           alpha=0.15, lw=0)
+    axes[1].set_xlabel("time since the first tick (s); red: stopped (no frame, stale, goal)")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_twist_bag(ticks: list[Tick], tick_ns: list[int], path: Path, topic: str,
+                    typestore) -> None:
+    """The commands as ``geometry_msgs/Twist`` messages in a new rosbag2 at ``path``."""
+    from rosbags.rosbag2 import Writer
+
+    if path.exists():
+        raise ReplayError(f"{str(path)!r} exists already; rosbag2 writers never overwrite")
+    Twist = typestore.types[TWIST]
+    Vector3 = typestore.types["geometry_msgs/msg/Vector3"]
+    with Writer(path, version=9) as w:
+        conn = w.add_connection(topic, TWIST, typestore=typestore)
+        for t, ns in zip(ticks, tick_ns, strict=True):
+            msg = Twist(linear=Vector3(x=t.command.linear, y=0.0, z=0.0),
+                        angular=Vector3(x=0.0, y=0.0, z=t.command.angular))
+            w.write(conn, ns, typestore.serialize_cdr(msg, TWIST))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m runtime.replay",
+                                description="Run an exported policy over a recorded ROS 2 "
+                                            "bag, offline (no ROS install).",
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bag", help="a rosbag2 directory")
+    p.add_argument("--policy", required=True, help="an exported .onnx policy")
+    p.add_argument("--depth-topic", required=True, help="sensor_msgs/Image (16UC1 or 32FC1)")
+    p.add_argument("--odom-topic", required=True, help="nav_msgs/Odometry")
+    p.add_argument("--goal-topic", required=True,
+                   help="geometry_msgs/PoseStamped in the odometry frame")
+    p.add_argument("--camera-info-topic", default=None, help="sensor_msgs/CameraInfo")
+    p.add_argument("--hfov", type=float, default=None, help="the sensor's horizontal FOV (deg)")
+    p.add_argument("--vfov", type=float, default=None,
+                   help="its vertical FOV (deg; default: square pixels)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="command rate in Hz (default: the policy's, 1 / dt_s)")
+    p.add_argument("--velocity-from", choices=VELOCITY_SOURCES, default="command",
+                   help="the policy's previous velocity: its last command (as in training; "
+                        "default) or the odometry's twist")
+    p.add_argument("--resample", choices=METHODS, default="auto",
+                   help="point | area sampling (default auto: as the policy's training "
+                        "camera made its depth, from the contract's render_scale)")
+    p.add_argument("--pad", choices=PADS, default="edge")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--twist-bag", action="store_true",
+                   help="also write OUT/cmd_vel_bag (geometry_msgs/Twist)")
+    p.add_argument("--cmd-topic", default="/cmd_vel", help="the Twist topic of --twist-bag")
+    p.add_argument("--no-plot", action="store_true", help="skip commands.png")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        ticks = replay(a.bag, a.policy, a.depth_topic, a.odom_topic, a.goal_topic, a.out,
+                       camera_info_topic=a.camera_info_topic, hfov_deg=a.hfov, vfov_deg=a.vfov,
+                       rate_hz=a.rate, velocity_source=a.velocity_from, method=a.resample,
+                       pad=a.pad, twist_bag=a.twist_bag, cmd_topic=a.cmd_topic,
+                       plot=not a.no_plot)
+    except (ReplayError, ContractError, FrameError, FileNotFoundError, ValueError) as e:
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 2
+    moving = sum(t.status in ("ok", "held") for t in ticks)
+    print(f"{len(ticks)} ticks ({moving} moving) -> {Path(a.out) / 'commands.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""A ROS 2 node that drives a robot with an exported policy: a thin rclpy shell.
+
+NOT RUN HERE: rclpy cannot be installed in this project's environment, so this file has only
+been linted. All its logic (preprocessing, history, goal frame, staleness, stops) is in
+:class:`runtime.StreamController`, which the bag replay and its tests run. Source a ROS 2
+install (Humble or newer) with this package on the path, then::
+
+    python -m runtime.ros2_node --ros-args -p policy:=policy.onnx \\
+        -p depth_topic:=/camera/depth/image_raw -p camera_info_topic:=/camera/depth/camera_info
+
+Parameters: ``policy`` (path), ``depth_topic``, ``camera_info_topic`` (or ``hfov_deg``),
+``odom_topic`` (``/odom``), ``goal_topic`` (``/goal_pose``, a PoseStamped in the odometry
+frame), ``cmd_topic`` (``/cmd_vel``), ``rate_hz`` (10), ``velocity_from`` (``command``).
+"""
+
+from __future__ import annotations
+
+import rclpy
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+
+from runtime import Camera, Model, Policy, StreamController, rosmsg
+
+
+class PolicyNode(Node):
+    def __init__(self) -> None:
+        super().__init__("depthswarm_policy")
+        p = {k: self.declare_parameter(k, v).value for k, v in (
+            ("policy", "policy.onnx"), ("depth_topic", "/camera/depth/image_raw"),
+            ("camera_info_topic", "/camera/depth/camera_info"), ("hfov_deg", 0.0),
+            ("odom_topic", "/odom"), ("goal_topic", "/goal_pose"), ("cmd_topic", "/cmd_vel"),
+            ("rate_hz", 10.0), ("velocity_from", "command"))}
+        self.model, self.hfov = Model(p["policy"]), p["hfov_deg"]
+        self.camera: Camera | None = None
+        self.ctl = StreamController(self.make_policy, p["velocity_from"])
+        self.pub = self.create_publisher(Twist, p["cmd_topic"], 10)
+        self.create_subscription(CameraInfo, p["camera_info_topic"], self.on_info, 1)
+        self.create_subscription(Image, p["depth_topic"], self.on_depth, qos_profile_sensor_data)
+        self.create_subscription(Odometry, p["odom_topic"], self.on_odom, 10)
+        self.create_subscription(PoseStamped, p["goal_topic"], self.on_goal, 10)
+        self.create_timer(1.0 / p["rate_hz"], self.on_timer)
+
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def on_info(self, msg: CameraInfo) -> None:
+        self.camera = self.camera or rosmsg.camera_from_info(msg)
+
+    def make_policy(self, frame) -> Policy:
+        h, w = frame.shape
+        return Policy(self.model, self.camera or Camera.from_fov(w, h, self.hfov))
+
+    def on_depth(self, msg: Image) -> None:
+        if self.camera is None and self.hfov <= 0:
+            return  # wait for CameraInfo (or set hfov_deg)
+        self.ctl.on_depth(rosmsg.image_to_array(msg), rosmsg.stamp_s(msg.header))
+
+    def on_odom(self, msg: Odometry) -> None:
+        self.ctl.on_odometry(*rosmsg.odometry(msg), rosmsg.stamp_s(msg.header))
+
+    def on_goal(self, msg: PoseStamped) -> None:
+        self.ctl.on_goal(*rosmsg.goal_xy(msg))
+
+    def on_timer(self) -> None:
+        tick = self.ctl.tick(self.now_s())
+        cmd = Twist()
+        cmd.linear.x, cmd.angular.z = tick.command.linear, tick.command.angular
+        self.pub.publish(cmd)
+
+
+def main() -> None:
+    rclpy.init()
+    node = PolicyNode()
+    try:
+        rclpy.spin(node)
+    finally:
+        node.pub.publish(Twist())
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()

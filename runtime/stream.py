@@ -1,0 +1,117 @@
+"""Between asynchronous sensor topics and a fixed-rate command timer.
+
+A robot's depth camera, odometry and goal arrive on their own schedules; the policy was
+trained to act every ``dt_s`` (10 Hz) on the newest frame. :class:`StreamController` keeps
+the newest of each and, on every :meth:`~StreamController.tick`, hands the newest frame (if
+one came since the last tick), the odometry pose and the goal to :class:`runtime.Policy`.
+The ROS 2 node (``runtime/ros2_node.py``) and the bag replay (``runtime/replay.py``) are thin
+shells around it, so what the replay tests is what the node runs.
+
+It commands a stop when it has no goal, no odometry, or odometry older than the policy's
+``stale_after_s``, besides the policy's own stops (no frame, stale frame, goal reached).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.policy import Command, Policy, goal_in_robot_frame
+
+VELOCITY_SOURCES = ("command", "odometry")
+
+
+@dataclass
+class Tick:
+    """What one tick decided, for logs and the replay's CSV."""
+
+    t_s: float
+    command: Command
+    status: str
+    frame_age_s: float | None
+    goal_distance_m: float | None
+    goal_bearing_rad: float | None
+
+
+class StreamController:
+    """Newest-message bookkeeping for one robot.
+
+    Args:
+        policy: the robot's :class:`runtime.Policy`, or a function that makes it from the
+            first depth frame (when the sensor's size is known only then).
+        velocity_source: ``"command"`` (default: the policy's last command is its previous
+            velocity, as in training) or ``"odometry"`` (the measured twist).
+    """
+
+    def __init__(self, policy: Policy | Callable[[np.ndarray], Policy],
+                 velocity_source: str = "command"):
+        if velocity_source not in VELOCITY_SOURCES:
+            raise ValueError(f"velocity_source={velocity_source!r}; allowed: "
+                             f"{' | '.join(VELOCITY_SOURCES)}")
+        self.policy: Policy | None = policy if isinstance(policy, Policy) else None
+        self._make = None if isinstance(policy, Policy) else policy
+        self.velocity_source = velocity_source
+        self._frame: np.ndarray | None = None
+        self._frame_s: float | None = None
+        self._odom: tuple[float, float, float, float, float] | None = None
+        self._odom_s: float | None = None
+        self._goal: tuple[float, float] | None = None
+
+    def reset(self) -> None:
+        """Forget everything (a new run)."""
+        if self.policy is not None:
+            self.policy.reset()
+        self._frame = self._frame_s = self._odom = self._odom_s = self._goal = None
+
+    def on_depth(self, frame: np.ndarray, stamp_s: float) -> None:
+        """A depth frame taken at ``stamp_s``; only the newest before a tick is used."""
+        if self.policy is None:
+            self.policy = self._make(frame)
+        self._frame, self._frame_s = frame, float(stamp_s)
+
+    def on_odometry(self, x: float, y: float, yaw: float, linear: float, angular: float,
+                    stamp_s: float) -> None:
+        """The robot's pose in the odometry frame and its twist (m/s, rad/s)."""
+        self._odom = (float(x), float(y), float(yaw), float(linear), float(angular))
+        self._odom_s = float(stamp_s)
+
+    def on_goal(self, x: float, y: float) -> None:
+        """A goal position in the odometry frame."""
+        self._goal = (float(x), float(y))
+
+    def tick(self, now_s: float) -> Tick:
+        """The command for time ``now_s``."""
+        p = self.policy
+        if p is None:
+            return Tick(now_s, Command(0.0, 0.0), "no_frame", None, None, None)
+        frame, frame_s = self._frame, self._frame_s
+        self._frame = None  # a frame is used once
+        if self._goal is None or self._odom is None:
+            self._keep(frame, frame_s)  # the history goes on while we wait
+            return self._stop(now_s, "no_goal" if self._goal is None else "no_odometry")
+        x, y, yaw, lin, ang = self._odom
+        dist, bearing = goal_in_robot_frame(self._goal, (x, y, yaw))
+        if now_s - self._odom_s > p.stale_after_s:
+            self._keep(frame, frame_s)
+            return self._stop(now_s, "stale_odometry", dist, bearing)
+        vel = (lin, ang) if self.velocity_source == "odometry" else None
+        cmd = p.act(frame, vel, self._goal, pose=(x, y, yaw), stamp_s=frame_s, now_s=now_s)
+        return Tick(now_s, cmd, p.status, self._age(now_s), dist, bearing)
+
+    def _keep(self, frame: np.ndarray | None, frame_s: float | None) -> None:
+        p = self.policy
+        if frame is not None and (p.last_frame_s is None or frame_s > p.last_frame_s):
+            p.push(frame, frame_s)
+
+    def _age(self, now_s: float) -> float | None:
+        last = self.policy.last_frame_s
+        return None if last is None else now_s - last
+
+    def _stop(self, now_s: float, why: str, dist: float | None = None,
+              bearing: float | None = None) -> Tick:
+        p = self.policy
+        p.status = why
+        p.last_command = Command(0.0, 0.0)
+        return Tick(now_s, p.last_command, why, self._age(now_s), dist, bearing)
