@@ -114,6 +114,16 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     missing = [k for k in REQUIRED if k not in state]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}")
+    update = state["update"]
+    if isinstance(update, bool) or not isinstance(update, int) or update < 0:
+        raise CheckpointError(f"checkpoint {str(path)!r} has update = {update!r}; it must be "
+                              "an integer >= 0")
+    if not isinstance(state["config_toml"], str):
+        raise CheckpointError(f"checkpoint {str(path)!r} has a config_toml of type "
+                              f"{type(state['config_toml']).__name__}; it must be TOML text")
+    if not isinstance(state["learner"], dict) or not isinstance(state["trainer"], dict):
+        raise CheckpointError(f"checkpoint {str(path)!r}: 'learner' and 'trainer' must be "
+                              "tables")
     net = state["learner"].get("net") if isinstance(state["learner"], dict) else None
     if isinstance(net, dict):
         bad = [k for k, v in net.items()
@@ -123,6 +133,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             raise CheckpointError(f"checkpoint {str(path)!r} holds NaN or inf weights in "
                                   f"{bad[:3]}; it cannot be evaluated or resumed from")
     return state
+
+
+def net_state(state: dict[str, Any], path: str | Path) -> dict[str, torch.Tensor]:
+    """The policy weights (``learner.net``) of a loaded checkpoint, or CheckpointError."""
+    net = state["learner"].get("net") if isinstance(state.get("learner"), dict) else None
+    if not isinstance(net, dict) or not all(isinstance(v, torch.Tensor) for v in net.values()):
+        raise CheckpointError(f"checkpoint {str(path)!r} has no learner.net state dict")
+    return net
 
 
 def load_latest(ckpt_dir: str | Path) -> tuple[dict[str, Any], Path, list[str]]:

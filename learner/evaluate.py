@@ -113,17 +113,18 @@ def load_policy(path: str | Path) -> Policy:
     """
     state, path = ckpt.load_path(path)
     cfg = _config_from_text(state["config_toml"], str(path))
-    net_state = state["learner"].get("net") if isinstance(state["learner"], dict) else None
-    if not isinstance(net_state, dict):
-        raise ckpt.CheckpointError(f"checkpoint {str(path)!r} has no learner.net state dict")
+    net_state = ckpt.net_state(state, path)
     camera = _env_config(cfg, max_steps=1).camera
     net = PolicyConfig(**C.policy_options(cfg.ppo)).build(camera.spec)
     try:
         net.load_state_dict(net_state, strict=True)
     except RuntimeError as e:
+        # torch's first line is only "Error(s) in loading state_dict"; the keys are below it
+        detail = " ".join(line.strip() for line in str(e).splitlines()[1:4])
         raise ckpt.CheckpointError(
-            f"checkpoint {str(path)!r}: the weights do not fit a PolicyNet for its saved camera "
-            f"{camera.width}x{camera.height}x{camera.history}: {str(e).splitlines()[0]}") from None
+            f"checkpoint {str(path)!r}: the weights do not fit the {cfg.ppo.encoder} PolicyNet "
+            f"of its saved config (camera {camera.width}x{camera.height}, history "
+            f"{camera.history}): {detail}") from None
     net.eval()
     return Policy(str(path), net=net, train_config=cfg, update=int(state["update"]))
 

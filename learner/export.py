@@ -43,9 +43,7 @@ ONNX_TOLERANCE = 1e-4  # max |onnx - torch| of the export self-check
 def slim_state(state: dict[str, Any]) -> dict[str, Any]:
     """The policy-only checkpoint of a full training ``state``."""
     learner = state["learner"]
-    if not isinstance(learner, dict) or not isinstance(learner.get("net"), dict):
-        raise ckpt.CheckpointError("checkpoint has no learner.net state dict")
-    net = {k: v.detach().clone().float() for k, v in learner["net"].items()}
+    net = {k: v.detach().clone().float() for k, v in ckpt.net_state(state, "<state>").items()}
     counters = state["trainer"].get("counters", {}) if isinstance(state["trainer"], dict) else {}
     return {
         "format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
@@ -59,8 +57,12 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
 
 
 def export(src: str | Path, out: str | Path) -> Path:
-    """Write the slim checkpoint of ``src`` (a run dir or a checkpoint file) to ``out``."""
-    state, _ = ckpt.load_path(src)
+    """Write the slim checkpoint of ``src`` (a run dir or a checkpoint file) to ``out``; the
+    weights must load into the network of the checkpoint's own config (CheckpointError)."""
+    from learner import evaluate as E
+
+    state, path = ckpt.load_path(src)
+    E.load_policy(path)  # the same checks evaluation makes: config, architecture, weights
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt.atomic_save(slim_state(state), out)
