@@ -65,3 +65,12 @@ def test_config_files_that_are_not_toml_text(tmp_path, capsys):
     assert "UTF-8" in err and "latin1.toml" in err
     err = cli_error(capsys, "--config", str(tmp_path))
     assert "directory" in err
+
+
+def test_the_default_preset_trains_a_toml_scene(tmp_path, capsys):
+    scene = tmp_path / "pair.toml"
+    scene.write_text('name = "pair"\narena_side_m = 8.0\n'
+                     '[[robots]]\nstart = [-3.0, 0.0, 0.0]\ngoal = [3.0, 0.0]\n'
+                     '[[robots]]\nstart = [3.0, 0.0, 3.14159]\ngoal = [-3.0, 0.0]\n')
+    assert main(["--print-config", "--set", f'env.scenario="{scene}"']) == 0
+    assert str(scene) in capsys.readouterr().out
