@@ -160,7 +160,7 @@ def test_default_preset_is_per_frame_and_the_paper_stays_stacked():
     assert old.ppo.encoder == "stacked" and old.ppo.segment_steps == 0
 
 
-@pytest.mark.parametrize("name", ["default.pt", "square_v1.pt"])
+@pytest.mark.parametrize("name", ["generalist_v2.pt", "square_v1.pt"])
 def test_stacked_network_loads_the_shipped_policies(name):
     pol = load_policy(ROOT / "policies" / name)
     assert pol.net.encoder == "stacked"
@@ -191,3 +191,10 @@ def test_evaluation_cache_acts_as_the_full_history_would():
                 obs = env.step(fast).obs
     finally:
         env.close()
+
+
+def test_the_shipped_default_policy_is_the_per_frame_network():
+    pol = load_policy(ROOT / "policies" / "default.pt")
+    assert pol.net.encoder == "per_frame" and pol.train_config.ppo.segment_steps > 0
+    r = evaluate(pol, "swap", episodes=1, max_steps=60)
+    assert r["episodes"] == 1
