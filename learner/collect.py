@@ -176,6 +176,8 @@ class RayCollector:
         self._node_refs = {i: a.__ray_call__.remote(_node_id) for i, a in enumerate(self.actors)}
         self.node_ids: list[str | None] = [None] * n
         self._errors = (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError)
+        self._stats_refs: dict[Any, int] = {}  # stats call in flight -> actor
+        self._stats: dict[int, dict[str, Any]] = {}  # actor -> its newest answered stats
 
     def publish(self, weights: dict, version: int) -> None:
         self.weights_ref = self.ray.put(weights)  # once per version; actors get a reference
@@ -293,9 +295,6 @@ class RayCollector:
     def actor_timing(self) -> dict[str, float]:
         """The newest stats each actor has answered, summed; asks again (behind its queued
         collect call, so it never waits) when the previous answer is in."""
-        if not hasattr(self, "_stats_refs"):
-            self._stats_refs: dict[Any, int] = {}
-            self._stats: dict[int, dict[str, Any]] = {}
         if self._stats_refs:
             ready, _ = self.ray.wait(list(self._stats_refs), num_returns=len(self._stats_refs),
                                      timeout=0)

@@ -22,3 +22,38 @@ def staged_scene() -> envsim.ScenarioSpec:
         envsim.RobotSpec((-3.0, -3.0, math.pi / 2), (-3.0, 3.0)),
         envsim.RobotSpec((3.0, -3.0, math.pi / 2), (3.0, 3.0)),
     ))
+
+
+@pytest.fixture(scope="session")
+def ray_trainer_run():
+    """:func:`train_with_ray_collector`, for the tests of live Ray runs."""
+    return train_with_ray_collector
+
+
+def train_with_ray_collector(collector_cls, cfg, fragment_steps: int):
+    """A real Trainer run on a local 2-CPU Ray with ``collector_cls`` (a ``RayCollector``
+    subclass) and 2 actors of one env each; returns ``(summary, run, collector)``."""
+    import ray
+
+    from learner import config as C
+    from learner.display import Display
+    from learner.learner import Learner
+    from learner.main import actor_env_vars
+    from learner.rundir import RunDir
+    from learner.trainer import Trainer
+
+    env_cfg, spec = C.build_env(cfg.env)
+    run = RunDir(cfg.run.run_dir)
+    run.create(cfg)
+    learner = Learner(env_cfg.camera.spec, cfg.ppo)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        col = collector_cls(2, lambda i: dict(
+            actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1,
+            fragment_steps=fragment_steps, seed=i, policy_config=C.policy_options(cfg.ppo)),
+            actor_env_vars(cfg))
+        summary = Trainer(cfg, run, learner, col, 10.0, Display(1, enabled=False)).train()
+        col.shutdown()
+    finally:
+        ray.shutdown()
+    return summary, run, col

@@ -15,7 +15,7 @@ import envsim
 from learner import checkpoint as ckpt
 from learner import config as C
 from learner.learner import Learner
-from learner.rundir import REQUIRED_METRICS, RunDir
+from learner.rundir import REQUIRED_METRICS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -124,32 +124,13 @@ class KillingCollector:
 
 
 @pytest.mark.slow
-def test_sync_mode_survives_an_actor_dying(tmp_path):
-    import ray
-
-    from learner.display import Display
-    from learner.main import actor_env_vars
-    from learner.trainer import Trainer
-
+def test_sync_mode_survives_an_actor_dying(tmp_path, ray_trainer_run):
     cfg = C.resolve("default", None, {
         "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 4, "sync": True,
                     "max_policy_lag": 0},
         "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
         "run": {"run_dir": str(tmp_path / "run"), "total_steps": 96}})
-    env_cfg, spec = C.build_env(cfg.env)
-    run = RunDir(cfg.run.run_dir)
-    run.create(cfg)
-    learner = Learner(env_cfg.camera.spec, cfg.ppo)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
-    try:
-        col = KillingCollector(2, lambda i: dict(
-            actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1, fragment_steps=4, seed=i,
-            policy_config=C.policy_options(cfg.ppo)), actor_env_vars(cfg))
-        summary = Trainer(cfg, run, learner, col, 10.0,
-                          Display(1, enabled=False)).train()
-        col.shutdown()
-    finally:
-        ray.shutdown()
+    summary, run, _ = ray_trainer_run(KillingCollector, cfg, fragment_steps=4)
     assert summary["actor_restarts"] == 1 and summary["update"] == 3
     rows = run.read_metrics()
     assert all(r["policy_lag_mean"] == 0 for r in rows)  # sync: exactly on-policy

@@ -105,20 +105,15 @@ POISON = [("logp", -200.0), ("reward", 3.4e38), ("value", 3.4e38), ("velocity", 
 
 
 @pytest.mark.slow
-def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path):
+def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path, ray_trainer_run):
     """A real 2-actor Ray run where every batch of actor 0 carries one of item 1's values
     (rewritten on the wire, as a compromised actor would send them): training completes, the
     weights stay finite, the bad batches are counted and actor 1's batches are trained on."""
     import json
 
     import numpy as np
-    import ray
 
     from learner.collect import OK, RayCollector
-    from learner.display import Display
-    from learner.main import actor_env_vars
-    from learner.rundir import RunDir
-    from learner.trainer import Trainer
 
     class Poisoning(RayCollector):
         poisoned = 0
@@ -136,19 +131,7 @@ def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path):
         "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
         "env": {"scenario": "square"},
         "run": {"run_dir": str(tmp_path / "run"), "total_steps": 160, "eval_every": 0}})
-    env_cfg, spec = C.build_env(cfg.env)
-    run = RunDir(cfg.run.run_dir)
-    run.create(cfg)
-    learner = Learner(env_cfg.camera.spec, cfg.ppo)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
-    try:
-        col = Poisoning(2, lambda i: dict(
-            actor_id=i, env_config=env_cfg, scenario=spec, n_envs=1, fragment_steps=8, seed=i,
-            policy_config=C.policy_options(cfg.ppo)), actor_env_vars(cfg))
-        summary = Trainer(cfg, run, learner, col, 10.0, Display(1, enabled=False)).train()
-        col.shutdown()
-    finally:
-        ray.shutdown()
+    summary, run, col = ray_trainer_run(Poisoning, cfg, fragment_steps=8)
     assert summary["agent_steps"] >= 160 and summary["skipped_updates"] == 0
     assert summary["bad_batches"] == col.poisoned >= len(POISON)  # every poisoned one caught
     rows = run.read_metrics()
