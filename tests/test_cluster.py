@@ -281,6 +281,8 @@ def test_actors_spread_over_two_ray_start_nodes(tmp_path):
         with learner_cli("--address", cluster["address"], "--actors", "2",
                          "--fragment-steps", "16", "--update-agent-steps", "64",
                          "--total-steps", "192", "--run-dir", str(run_dir), *SMALL,
+                         # 4 robots every episode: rows per fragment, so updates, are fixed
+                         "--set", "env.scenario=square",
                          log=log, env=cluster["env"]) as learner:
             out = learner.finish(timeout_s=240)
         # actors.json is read while the nodes still run: their ids are the raylets' own

@@ -127,7 +127,9 @@ def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path, ray_trainer_run):
             return res
 
     cfg = C.resolve("default", None, {
-        "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 8},
+        # sync: every update waits for both actors, so actor 0's batches always arrive
+        "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 8, "sync": True,
+                    "max_policy_lag": 0},
         "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
         "env": {"scenario": "square"},
         "run": {"run_dir": str(tmp_path / "run"), "total_steps": 160, "eval_every": 0}})
