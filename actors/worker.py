@@ -152,8 +152,12 @@ class RolloutWorker:
     def _make_env(self, e: int):
         env = self._envsim.SwarmEnv(self.source, config=self.env_config, seed=self._env_seed(e))
         if self.curriculum is not None:
-            env.set_source(self.curriculum.stages[self.stage].source)
+            self._enter_stage(env, self.curriculum.stages[self.stage])
         return env
+
+    def _enter_stage(self, env, stage) -> None:
+        env.set_source(stage.source)
+        env.set_reward(stage.reward_config(self.env_config.reward))
 
     def set_stage(self, stage: int) -> None:
         """Move every env to curriculum stage ``stage`` from its next episode on."""
@@ -164,7 +168,7 @@ class RolloutWorker:
             raise ValueError(f"stage={stage!r}; allowed integers 0..{n - 1}")
         self.stage = stage
         for env in self.envs:
-            env.set_source(self.curriculum.stages[stage].source)
+            self._enter_stage(env, self.curriculum.stages[stage])
 
     def _rebuild(self, e: int) -> None:
         try:

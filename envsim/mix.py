@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from envsim import generators as G
+from envsim.reward import RewardConfig
 from envsim.scenario import (
     GENERATORS,
     MAX_ROBOTS,
@@ -123,6 +124,22 @@ class Stage:
     until_agent_steps: int | None = None
     until_success: float | None = None
     label: str = ""
+    reward: tuple[tuple[str, float], ...] = ()  # RewardConfig fields this stage overrides
+
+    def __post_init__(self) -> None:
+        self.reward_config(RewardConfig())  # names and values checked when the stage is made
+
+    def reward_config(self, base: RewardConfig) -> RewardConfig:
+        """``base`` (the run's ``env.reward``) with this stage's overrides."""
+        names = {f.name for f in fields(RewardConfig)}
+        bad = sorted(k for k, _ in self.reward if k not in names)
+        if bad:
+            raise ScenarioError(f"stage {self.label!r}: unknown reward field(s) {bad}; allowed: "
+                                f"{sorted(names)}")
+        try:
+            return replace(base, **dict(self.reward))
+        except ValueError as e:
+            raise ScenarioError(f"stage {self.label!r}: {e}") from None
 
 
 @dataclass(frozen=True)
@@ -141,6 +158,12 @@ class Curriculum:
         until_agent_steps = 500000   # or until_success = 0.8
         [[stage]]
         scenario = "generalist"
+        [[stage]]
+        scenario = "generalist"
+        reward = { proximity_radius_m = 0.4, proximity_weight = 0.3 }  # env.reward overrides
+
+    A stage's ``reward`` table overrides fields of the run's ``env.reward`` while it lasts
+    (:meth:`envsim.SwarmEnv.set_reward`); a stage without one uses ``env.reward`` as is.
     """
 
     name: str
@@ -251,10 +274,14 @@ def load_curriculum(path: str | Path) -> Curriculum:
         where = f"{path}: stage[{k}]"
         if not isinstance(st, Mapping) or "scenario" not in st:
             raise ScenarioError(f"{where} needs scenario = NAME_OR_PATH")
-        bad = set(st) - {"scenario", "until_agent_steps", "until_success", "label"}
+        bad = set(st) - {"scenario", "until_agent_steps", "until_success", "label", "reward"}
         if bad:
             raise ScenarioError(f"{where}: unknown field(s) {sorted(bad)}; allowed: scenario, "
-                                "until_agent_steps, until_success, label")
+                                "until_agent_steps, until_success, label, reward")
+        rew = st.get("reward", {})
+        if not isinstance(rew, Mapping):
+            raise ScenarioError(f"{where}: reward = {rew!r}; allowed: a table of env.reward "
+                                "fields")
         steps, succ = st.get("until_agent_steps"), st.get("until_success")
         if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)
                                   or steps < 1):
@@ -272,8 +299,11 @@ def load_curriculum(path: str | Path) -> Curriculum:
             raise ScenarioError(f"{where}: {e}") from None
         if isinstance(src, Curriculum):
             raise ScenarioError(f"{where}: a stage cannot be a curriculum")
-        stages.append(Stage(src, steps, None if succ is None else float(succ),
-                            str(st.get("label", name))))
+        try:
+            stages.append(Stage(src, steps, None if succ is None else float(succ),
+                                str(st.get("label", name)), tuple(sorted(rew.items()))))
+        except ScenarioError as e:
+            raise ScenarioError(f"{where}: {e}") from None
     try:
         return Curriculum(str(raw.get("name", path.stem)), tuple(stages))
     except ScenarioError as e:

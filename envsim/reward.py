@@ -7,6 +7,11 @@
   an obstacle.
 - rotation (Eq. 4): ``-rotation_weight * |omega|`` (rad/s), applied only when
   ``|omega| > rotation_threshold`` (0 reproduces the paper; Long et al. 2018 use 0.7).
+- proximity (not in the paper; off by default): ``-proximity_weight * (1 - gap / radius)`` on
+  every step a robot ends with less than ``proximity_radius_m`` of free space (body to body)
+  to the nearest other robot, so near misses cost something before a collision does (the
+  "uncomfortable distance" term of CADRL-style rewards, Chen et al. 2017). It is a dense
+  signal for crowds where collisions alone are rare and late.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 
 from envsim import constants as C
 
-TERMS = ("goal", "collision", "rotation")
+TERMS = ("goal", "collision", "rotation", "proximity")
 
 
 MAX_REWARD_MAGNITUDE = 1000.0  # |terminal rewards| and |weights|; a step's reward < 1e4
@@ -34,13 +39,16 @@ class RewardConfig:
     collision_reward: float = C.COLLISION_REWARD
     rotation_weight: float = 1.0
     rotation_threshold: float = 0.0
+    proximity_radius_m: float = 0.0
+    proximity_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"reward.{f.name}={v!r} must be a finite number")
-        for name in ("goal_reward", "collision_reward", "progress_weight", "rotation_weight"):
+        for name in ("goal_reward", "collision_reward", "progress_weight", "rotation_weight",
+                     "proximity_weight"):
             v = getattr(self, name)
             if abs(v) > MAX_REWARD_MAGNITUDE:
                 raise ValueError(
@@ -53,6 +61,18 @@ class RewardConfig:
         if self.rotation_threshold < 0:
             raise ValueError(
                 f"reward.rotation_threshold={self.rotation_threshold!r} must be >= 0 rad/s")
+        if not 0.0 <= self.proximity_radius_m <= 2.0:
+            raise ValueError(
+                f"reward.proximity_radius_m={self.proximity_radius_m!r} is out of range; "
+                "allowed 0..2 m (0 turns the proximity term off)")
+        if self.proximity_weight < 0:
+            raise ValueError(
+                f"reward.proximity_weight={self.proximity_weight!r} must be >= 0 (it is "
+                "subtracted)")
+
+    @property
+    def uses_proximity(self) -> bool:
+        return self.proximity_radius_m > 0 and self.proximity_weight > 0
 
 
 def reward_terms(
@@ -61,11 +81,22 @@ def reward_terms(
     reached: np.ndarray,
     collided: np.ndarray,
     omega: np.ndarray,
+    gap_m: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Each term of Equation 1 per robot, float32. ``reward = sum(terms.values())``."""
+    """Each term per robot, float32. ``reward = sum(terms.values())``. ``gap_m``: each robot's
+    free space to the nearest other robot after the step (needed when the proximity term is
+    on; inf where there is none)."""
     goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m)
     collision = np.where(collided, cfg.collision_reward, 0.0)
     w = np.abs(omega)
     rotation = np.where(w > cfg.rotation_threshold, -cfg.rotation_weight * w, 0.0)
+    proximity = np.zeros_like(w)
+    if cfg.uses_proximity:
+        if gap_m is None:
+            raise ValueError("reward_terms: the proximity term is on and needs gap_m")
+        closeness = np.clip(1.0 - np.asarray(gap_m, np.float64) / cfg.proximity_radius_m,
+                            0.0, 1.0)
+        proximity = -cfg.proximity_weight * closeness
     return {k: v.astype(np.float32) for k, v in
-            (("goal", goal), ("collision", collision), ("rotation", rotation))}
+            (("goal", goal), ("collision", collision), ("rotation", rotation),
+             ("proximity", proximity))}

@@ -277,10 +277,11 @@ class SwarmEnv:
             collided |= self._contacts() & moving
             reached |= (self._goal_dist() < r_goal) & moving & ~collided
         progress = d_prev - self._goal_dist()
-        terms = reward_terms(cfg.reward, progress, reached, collided, w)
+        gap = self._robot_gaps(active) if cfg.reward.uses_proximity else None
+        terms = reward_terms(cfg.reward, progress, reached, collided, w, gap)
         for t in TERMS:
             terms[t][~active] = 0.0
-        reward = terms["goal"] + terms["collision"] + terms["rotation"]
+        reward = sum(terms[t] for t in TERMS)
         self._vel[active, 0] = v[active]
         self._vel[active, 1] = w[active]
         self.step_count += 1
@@ -364,6 +365,21 @@ class SwarmEnv:
             a = self._geom_to_agent[g]
             hit[a[a >= 0]] = True
         return hit
+
+    def _robot_gaps(self, which: np.ndarray) -> np.ndarray:
+        """Free space (body to body, metres) from each robot in ``which`` to the nearest other
+        robot in ``which``; inf where it has none."""
+        xy = self._pose[:, :2]
+        d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+        d[~(which[:, None] & which[None, :])] = np.inf
+        np.fill_diagonal(d, np.inf)
+        return d.min(axis=1) - 2.0 * C.ROBOT_RADIUS_M
+
+    def set_reward(self, reward: RewardConfig) -> None:
+        """Use ``reward`` from the next step on (a curriculum stage's reward overrides)."""
+        if not isinstance(reward, RewardConfig):
+            raise TypeError(f"set_reward() takes an envsim.RewardConfig, got {type(reward)!r}")
+        self.config = replace(self.config, reward=reward)
 
     def _goal_dist(self) -> np.ndarray:
         return np.hypot(*(self.goals - self._pose[:, :2]).T)

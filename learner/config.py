@@ -350,7 +350,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
                        camera=dict(DEFAULT_SENSOR)),
-        run=RunConfig(total_steps=3_000_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=6_000_000, eval_every=40, eval_episodes=4),
     )
 
 

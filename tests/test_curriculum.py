@@ -71,6 +71,42 @@ def test_worker_moves_to_the_next_stage_at_its_next_episodes(tmp_path):
         w.close()
 
 
+def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
+    p = tmp_path / "cur.toml"
+    p.write_text('name = "two"\n[[stage]]\nscenario = "swap"\nuntil_agent_steps = 40\n'
+                 '[[stage]]\nscenario = "crossing"\n'
+                 'reward = { collision_reward = -25.0, proximity_radius_m = 0.4, '
+                 'proximity_weight = 0.3 }\n')
+    cur = envsim.build_source(str(p))
+    base = envsim.RewardConfig(progress_weight=2.5)
+    assert cur.stages[0].reward_config(base) == base
+    r = cur.stages[1].reward_config(base)
+    assert (r.collision_reward, r.proximity_weight, r.progress_weight) == (-25.0, 0.3, 2.5)
+    w = RolloutWorker(0, envsim.EnvConfig(max_steps=3, reward=base), cur, n_envs=2,
+                      fragment_steps=4, seed=0)
+    try:
+        assert {env.config.reward for env in w.envs} == {base}
+        w.set_stage(1)
+        assert {env.config.reward for env in w.envs} == {r}
+        w.collect()
+    finally:
+        w.close()
+    for body, needle in {'reward = { speed = 1 }': "unknown reward field",
+                         'reward = { proximity_weight = -1 }': "proximity_weight",
+                         'reward = 3': "a table of env.reward"}.items():
+        p.write_text(f'[[stage]]\nscenario = "swap"\n{body}\n')
+        with pytest.raises(envsim.ScenarioError, match=needle):
+            load_curriculum(p)
+
+
+def test_the_default_curriculum_ends_in_a_careful_stage():
+    cur = envsim.build_source("curriculum")
+    assert [st.label for st in cur.stages] == ["starter", "generalist", "careful"]
+    last = cur.stages[-1].reward_config(envsim.RewardConfig())
+    assert last.uses_proximity and last.collision_reward < envsim.RewardConfig().collision_reward
+    assert cur.max_robots == 20
+
+
 @pytest.mark.slow
 def test_training_run_moves_through_the_stages_and_resumes_in_its_stage(tmp_path):
     run_dir = tmp_path / "run"

@@ -139,7 +139,8 @@ def test_reward_is_the_sum_of_its_terms():
         for a, r in rew.items():
             i = infos[a]
             assert r == pytest.approx(i["reward_goal"] + i["reward_collision"]
-                                      + i["reward_rotation"], rel=1e-6, abs=1e-6)
+                                      + i["reward_rotation"] + i["reward_proximity"],
+                                      rel=1e-6, abs=1e-6)
         n += 1
 
 
@@ -159,6 +160,35 @@ def test_rotation_penalty_threshold():
     env.reset(seed=0)
     out = env.step(np.array([[0, 0.5], [0, -0.69], [0, 0.8], [0, -1.2]]))
     np.testing.assert_allclose(out.terms["rotation"], [0, 0, -0.08, -0.12], rtol=1e-6)
+
+
+def test_proximity_penalty_grows_as_free_space_shrinks():
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, collision_ends="agent",
+                                         proximity_radius_m=0.4, proximity_weight=0.3)
+    contact = 2 * C.ROBOT_RADIUS_M
+    env.reset(seed=0)
+    # robots 0 and 2 at 0.1 m of free space, 1 and 3 far from everyone
+    env._pose[0], env._pose[2] = [0.0, 0.0, 0.0], [contact + 0.1, 0.0, 0.0]
+    env._pose[1], env._pose[3] = [3.0, 3.0, 0.0], [-3.0, -3.0, 0.0]
+    out = env.step(np.zeros((4, 2)))
+    np.testing.assert_allclose(out.terms["proximity"], [-0.3 * 0.75, 0, -0.3 * 0.75, 0],
+                               atol=1e-5)
+    np.testing.assert_allclose(out.reward, sum(out.terms.values()), atol=1e-6)
+    # off by default (the paper's reward), and a robot that left the episode does not count
+    env2 = envsim.SwarmEnv.from_overrides("square", seed=0)
+    env2.reset(seed=0)
+    env2._pose[0], env2._pose[2] = [0.0, 0.0, 0.0], [contact + 0.1, 0.0, 0.0]
+    assert not env2.step(np.zeros((4, 2))).terms["proximity"].any()
+    env.reset(seed=0)
+    env._pose[0], env._pose[2] = [0.0, 0.0, 0.0], [contact - 0.01, 0.0, 0.0]  # collide
+    env._pose[1], env._pose[3] = [3.0, 3.0, 0.0], [-3.0, -3.0, 0.0]
+    assert env.step(np.zeros((4, 2))).collided[[0, 2]].all()
+    env._pose[1] = [contact + 0.05, 0.0, 0.0]  # beside where robot 2 was
+    assert env.step(np.zeros((4, 2))).terms["proximity"][1] == 0.0
+    for bad, needle in ((dict(proximity_radius_m=3.0), "proximity_radius_m"),
+                        (dict(proximity_weight=-1.0), "proximity_weight")):
+        with pytest.raises(ValueError, match=needle):
+            envsim.RewardConfig(**bad)
 
 
 def test_goal_reward_and_termination():
