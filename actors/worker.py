@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from actors.acting import ActingNet
 from actors.batch import TrajectoryBatch, needs_bootstrap, slot_first_rows
 from actors.policy import (
     FrameFeatureCache,
@@ -102,8 +103,11 @@ class RolloutWorker:
         torch.manual_seed(self.seed)
         self.policy = self.policy_config.build(self.depth_spec)
         self.policy.eval()
+        # Acting goes through an inference-only view of the net (actors/acting.py): the same
+        # function, fewer per-call costs at a few robots per call; refreshed with the weights.
+        self._acting = ActingNet(self.policy)
         # A per-frame net encodes each robot's new frame once and keeps the last `history`.
-        self._features = (FrameFeatureCache(self.policy, n_envs * self.n_agents)
+        self._features = (FrameFeatureCache(self._acting, n_envs * self.n_agents)
                           if self.policy.per_frame else None)
         self.policy_version = -1  # the worker's own random weights until set_weights()
         self._gen = torch.Generator().manual_seed(self.seed + 7919 * (actor_id + 1))
@@ -138,6 +142,7 @@ class RolloutWorker:
         if isinstance(version, bool) or not isinstance(version, int | np.integer) or version < 0:
             raise ValueError(f"version={version!r}; allowed integers >= 0")
         load_numpy_state_dict(self.policy, state_dict)
+        self._acting.refresh()
         self.policy_version = int(version)
 
     def get_weights(self) -> tuple[dict[str, np.ndarray], int]:
@@ -255,7 +260,7 @@ class RolloutWorker:
             g_in = np.concatenate([self._obs[e].goal[live[e]] for e in range(E)])
             if self._features is None:
                 d_mm = np.concatenate([self._obs[e].depth_mm[live[e]] for e in range(E)])
-                act_t, logp_t, value_t = self.policy.act(
+                act_t, logp_t, value_t = self._acting.act(
                     self._envsim.depth_mm_to_m(d_mm), v_in, g_in, generator=self._gen
                 )
             else:
@@ -265,7 +270,7 @@ class RolloutWorker:
                         np.concatenate([self._obs[e].depth_mm[live[e], -1] for e in range(E)])),
                     np.concatenate([self._ep_start[e, live[e]] for e in range(E)]),
                 )
-                act_t, logp_t, value_t = self.policy.act(
+                act_t, logp_t, value_t = self._acting.act(
                     None, v_in, g_in, generator=self._gen, frame_features=feats
                 )
             act_t, logp_t, value_t = act_t.numpy(), logp_t.numpy(), value_t.numpy()
