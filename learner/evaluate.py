@@ -72,6 +72,7 @@ import torch
 
 import envsim
 from actors import FrameFeatureCache, PolicyConfig, PolicyNet
+from actors.acting import ActingNet
 from envsim import constants as EC
 from learner import checkpoint as ckpt
 from learner import config as C
@@ -388,9 +389,11 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
     running: list[_Episode | None] = [None] * len(pool)
     obs: list[Any] = [None] * len(pool)
     slots = max(env.n_agents for env in pool)
-    # A per-frame net encodes each robot's new frame once per step and keeps the last ones.
-    cache = (FrameFeatureCache(pol.net, len(pool) * slots)
-             if pol.net is not None and pol.net.per_frame else None)
+    # The net acts through the actors' inference view (the same function, cheaper per call);
+    # a per-frame net encodes each robot's new frame once per step and keeps the last ones.
+    acting = ActingNet(pol.net) if pol.net is not None else None
+    cache = (FrameFeatureCache(acting, len(pool) * slots)
+             if acting is not None and acting.per_frame else None)
     restart = np.ones((len(pool), slots), bool)
     done: list[_Episode] = []
     started = 0
@@ -415,7 +418,7 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
         if ctls is not None:
             acts = {k: np.asarray(ctls[k].act(pool[k]), dtype=np.float32) for k in live}
         else:
-            acts = _act_batched(pol.net, [pool[k] for k in live], [obs[k] for k in live],
+            acts = _act_batched(acting, [pool[k] for k in live], [obs[k] for k in live],
                                 deterministic, gen,
                                 None if cache is None else (cache, live, slots, restart))
             acts = dict(zip(live, acts, strict=True))
@@ -432,7 +435,7 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
     return sorted(done, key=lambda r: r.index)
 
 
-def _act_batched(net: PolicyNet, envs: list, obs: list, deterministic: bool,
+def _act_batched(net: ActingNet | PolicyNet, envs: list, obs: list, deterministic: bool,
                  gen: torch.Generator, cached: tuple | None = None) -> list[np.ndarray]:
     """One forward pass over the alive robots of all envs; zero actions for the others.
 
