@@ -8,8 +8,8 @@ larger calls:
 
 - the first convolution runs in oneDNN (it is the one with a wide, shallow input, where
   oneDNN is fastest); the later ones as one matrix product each over strided patches of a
-  channels-last activation (``as_strided`` + ``addmm``), which measured 1.7-2.3x faster than
-  oneDNN for these 4x4 and 3x3 layers at 8-16 images (BENCHMARKS.md);
+  channels-last activation (``as_strided`` + ``addmm``), which measured ~1.5-2x faster than
+  oneDNN for these 4x4 and 3x3 layers at 8-16 images (the first layer the other way round);
 - the layer after the flatten takes channels-last order (its weight columns are permuted
   once, so no activation is transposed);
 - the merge layer is split into its depth and state halves (no concatenation), and the mean
@@ -17,7 +17,9 @@ larger calls:
 
 Weights are copied from the net by :meth:`refresh` (the worker calls it whenever it loads
 new weights); between refreshes the view does not follow the net. Outputs equal
-``net.forward`` to float32 rounding (tests/test_acting.py).
+``net.forward`` to float32 rounding (tests/test_acting.py). Speed against the module path:
+``benchmarks/acting_batch.py`` (one call, by robots per call) and
+``benchmarks/actor_inference.py --also-module`` (in a worker).
 """
 
 from __future__ import annotations

@@ -109,7 +109,8 @@ def main() -> None:
               f"{mod_s / default:.2f}x")
     if not args.no_append:
         append_row(
-            "Actor inference per agent-step: default network vs stacked (1 thread)",
+            "Actor inference per agent-step in a worker: default vs stacked, both through "
+            "ActingNet (1 thread)",
             ["scene", "envs x T", "robots per call", "default ms", "stacked ms", "ratio",
              "env ms (for scale)", "machine"],
             [what, f"{args.envs} x {args.fragment_steps}", f"{per_call:.1f}", f"{default:.3f}",
