@@ -321,13 +321,16 @@ def default() -> TrainConfig:
     - a collision ends only the robot that collided: the other robots keep learning from the
       rest of their episode instead of being reset.
     - the ``curriculum`` (``envsim/scenes/curriculum.toml``): 250k agent-steps of the
-      ``starter`` mix (2-6 robots, at most 3 small obstacles), then to the end the
+      ``starter`` mix (2-6 robots, at most 3 small obstacles), then to 2.5M the
       ``generalist`` mix (``envsim/scenes/generalist.toml``): circles of 2-20 robots,
       random layouts of 2-14 in 8-14 m arenas, random layouts of 2-12 with 2-6 random boxes
       and cylinders, two-robot swaps past an obstacle, bottlenecks, corridors, crossing flows and
       the jittered square, drawn anew every episode. Trained on the square alone the policy
       learned a passing convention for that scene and drove into the first pillar elsewhere;
-      Section 4 of the paper asks for random scenarios for the same reason.
+      Section 4 of the paper asks for random scenarios for the same reason. From 2.5M to
+      the end (6M, ~2.5 h on 2 cores) the ``careful`` stage: the same scenes weighted toward
+      dense circles and doors, collisions -25 instead of -15 and a near-miss (proximity)
+      penalty; release 3, trained without it, failed mostly by collisions (31 % -> 16 %).
     - mild sensor realism (``DEFAULT_SENSOR``): Kinect-like range-dependent depth noise,
       1 % missing pixels, +-2 cm camera height and +-2 deg pitch per episode, so the policy
       does not depend on a perfect renderer.
