@@ -11,14 +11,18 @@ drives:
 - ``info()``: one dict per actor for ``actors.json`` (id, node, restarts, and
   ``max_inflight``: the most collect calls it had queued at once); ``shutdown()``;
 - ``actor_timing()``: the actors' latest cumulative timers summed (env step, inference,
-  collect seconds and agent-steps), without blocking: where the actors' time goes.
+  collect seconds and agent-steps), without blocking: where the actors' time goes;
+- ``mark_restarted(i)`` / ``take_silent_restarts()``: restarts no failed call revealed (a
+  fresh-weights batch, or a new process id in an actor's stats).
 
 :class:`RayCollector` puts each version into the object store once (``ray.put``) and sends
 actors the reference; Ray resolves it in the actor's process, so weights cross the wire once
 per node, not once per call. Actors are ``ray.remote(num_cpus=1, max_restarts=-1,
 max_task_retries=0)(RolloutWorker)``: Ray restarts a dead actor, the call it was running fails
 (``RayActorError`` / ``ActorUnavailableError``, no silent retry), and the collector reports it
-once, waits for the restarted process, re-sends the weights and goes on.
+once, waits for the restarted process, re-sends the weights and goes on. A kill between calls
+can fail no call at all (the queued ``set_weights`` and ``collect_bytes`` go to the new
+process); the stats' process id catches that case.
 :class:`SerialCollector` runs the same calls in the learner's process, without Ray.
 """
 
@@ -115,6 +119,9 @@ class SerialCollector:
     def mark_restarted(self, i: int) -> None:
         """An in-process worker is never restarted; nothing to do."""
 
+    def take_silent_restarts(self) -> int:
+        return 0
+
     def shutdown(self) -> None:
         self.worker.close()
 
@@ -178,6 +185,11 @@ class RayCollector:
         self._errors = (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError)
         self._stats_refs: dict[Any, int] = {}  # stats call in flight -> actor
         self._stats: dict[int, dict[str, Any]] = {}  # actor -> its newest answered stats
+        # Each actor's process id from its stats: a new pid with no failed call and no
+        # fresh-weights batch is a restart Ray made invisible (the calls queued at the kill
+        # went to the new process, weights included); counted when its stats answer.
+        self._pids: list[int | None] = [None] * n
+        self._silent_restarts = 0
 
     def publish(self, weights: dict, version: int) -> None:
         self.weights_ref = self.ray.put(weights)  # once per version; actors get a reference
@@ -207,6 +219,20 @@ class RayCollector:
         self.restarts[i] += 1
         self.sent[i] = None
         self.sent_stage[i] = 0
+        self._forget_process(i)
+
+    def _forget_process(self, i: int) -> None:
+        """Actor ``i``'s restart is counted: its next stats answer names the new process."""
+        self._pids[i] = None
+        for ref, j in list(self._stats_refs.items()):
+            if j == i:  # may still hold the old process's answer
+                del self._stats_refs[ref]
+
+    def take_silent_restarts(self) -> int:
+        """Restarts found from a changed process id since the last call (already in
+        ``info()``'s restarts; the trainer adds them to its counter)."""
+        n, self._silent_restarts = self._silent_restarts, 0
+        return n
 
     def _probe(self, i: int) -> None:
         self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i
@@ -259,6 +285,7 @@ class RayCollector:
                 self.restarts[i] += 1
                 self.sent[i] = None
                 self.sent_stage[i] = 0  # a new process starts in stage 0
+                self._forget_process(i)
                 self.recovering[i] = time.monotonic()
                 self._probe(i)
                 return Result(i, DIED, error=e, wait_s=time.perf_counter() - t0)
@@ -301,9 +328,15 @@ class RayCollector:
             for ref in ready:
                 i = self._stats_refs.pop(ref)
                 try:
-                    self._stats[i] = self.ray.get(ref)
+                    self._stats[i] = st = self.ray.get(ref)
                 except Exception:  # a dead actor answers later, after its restart
-                    pass
+                    continue
+                pid = st.get("pid")
+                if self._pids[i] is not None and pid != self._pids[i] and \
+                        i not in self.recovering:
+                    self.mark_restarted(i)  # weights and stage go out again with its next call
+                    self._silent_restarts += 1
+                self._pids[i] = pid
         if not self._stats_refs:
             for i, a in enumerate(self.actors):
                 if i not in self.recovering:

@@ -303,9 +303,17 @@ class Trainer:
         if timing is None:
             return {}
         try:
-            return timing()
+            out = timing()
         except Exception:
             return {}
+        take = getattr(self.collector, "take_silent_restarts", None)
+        silent = take() if take is not None else 0
+        if silent:
+            self.counters["actor_restarts"] += silent
+            self.display.message(f"[warn] {silent} actor process(es) were restarted by Ray "
+                                 "between calls (a new pid); weights and stage go out again")
+            self.run.write_actors(self.collector.info(), self.collector.mode)
+        return out
 
     def _validation(self, update: int) -> dict[str, Any]:
         """Numbers of a finished validation, and a new one when it is due. The last update

@@ -58,7 +58,10 @@ def test_two_ray_actors_train_three_updates(tmp_path):
     out = cli("--actors", "2", "--envs-per-actor", "1", "--fragment-steps", "8",
               "--update-agent-steps", "32", "--total-steps", "96", "--run-dir", str(run_dir),
               "--checkpoint-every", "2", "--seed", "3",
-              "--set", "ppo.minibatches=2", "--set", "ppo.epochs=2")
+              "--set", "ppo.minibatches=2", "--set", "ppo.epochs=2",
+              # 4 robots x 8 steps = one update per fragment (the default curriculum draws
+              # 2-6 robots per episode, so its update count would depend on the draws)
+              "--set", 'env.scenario="square"')
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "[done] 3 updates" in out.stdout
 
