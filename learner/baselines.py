@@ -10,6 +10,9 @@
   obstacles as static constraints and waypoints round the obstacles. The holonomic ORCA
   velocity is tracked by the unicycle with a heading controller, which is why the radius is
   inflated a little.
+- ``orca_fov`` (:class:`OrcaFovController`): the same ORCA told only about the robots inside
+  each robot's camera view at that step (60°, 4.5 m): a reference for what a single forward
+  camera's instantaneous view leaves a reciprocal rule to work with.
 
 Both take a :class:`envsim.SwarmEnv` and return actions of shape (n, 2).
 """
@@ -19,9 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 from envsim import SwarmEnv
-from learner.orca import V_MAX, W_MAX, OrcaController, preferred, track
+from learner.orca import V_MAX, W_MAX, OrcaController, OrcaFovController, preferred, track
 
-__all__ = ["CONTROLLERS", "V_MAX", "W_MAX", "OrcaController", "StraightController"]
+__all__ = ["CONTROLLERS", "V_MAX", "W_MAX", "OrcaController", "OrcaFovController",
+           "StraightController"]
 
 _track = track
 _preferred = preferred
@@ -39,4 +43,5 @@ class StraightController:
         return track(env, preferred(env))
 
 
-CONTROLLERS = {"straight": StraightController, "orca": OrcaController}
+CONTROLLERS = {"straight": StraightController, "orca": OrcaController,
+               "orca_fov": OrcaFovController}

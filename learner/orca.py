@@ -432,8 +432,9 @@ class OrcaController:
         # Symmetric crossings deadlock pure ORCA (everyone slows to zero at the centre). Two
         # conventions break the symmetry: keep right (rotate the preferred velocity clockwise
         # while a neighbour is near and ahead) and RVO2's tiny random perturbation.
+        sees = self.sees(env)
         for i in np.flatnonzero(alive):
-            rel = p[alive] - p[i]
+            rel = p[alive & sees[i]] - p[i]
             dist = np.hypot(rel[:, 0], rel[:, 1])
             ahead = rel @ (pref[i] / max(np.linalg.norm(pref[i]), 1e-9))
             if np.any((dist > 1e-9) & (dist < 2.5) & (ahead > 0.3 * dist)):
@@ -531,7 +532,13 @@ class OrcaController:
             out[i] = sim.get_agent_velocity(int(i)).to_tuple()
         return out
 
+    def sees(self, env: SwarmEnv) -> np.ndarray:
+        """(n, n) bool: which robots each robot takes into account (all of them; a
+        field-of-view-limited controller narrows this)."""
+        return np.ones((env.n_agents, env.n_agents), dtype=bool)
+
     def _numpy(self, env, p, v, pref, alive) -> np.ndarray:
+        sees = self.sees(env)
         half = env.spec.arena_side_m / 2.0
         obstacles = env.spec.obstacles
         near = [closest_points(o, p) for o in obstacles]
@@ -551,7 +558,7 @@ class OrcaController:
                     n = normal[i]
                     lines.append((-n * gap / self.tau_wall, np.array([n[1], -n[0]])))
             n_hard = len(lines)
-            for j in np.flatnonzero(alive):
+            for j in np.flatnonzero(alive & sees[i]):
                 if j != i:
                     lines.append(self._orca_line(p[j] - p[i], v[i] - v[j], v[i], 2 * self.r,
                                                  env.dt))
@@ -716,3 +723,44 @@ def _lp3(lines, n_hard, begin, radius, result):
                 result = new
             distance = _det(di, pi - result)
     return result
+
+
+class OrcaFovController(OrcaController):
+    """ORCA that knows only the robots its depth camera could see at this step: neighbours
+    whose body lies (at least partly) inside the camera's horizontal field of view and range,
+    with their exact positions and velocities; walls and obstacles stay known. Not a
+    baseline a robot could run (it still reads exact states) but a bound on what a single
+    forward camera's *instantaneous* view allows a reciprocal rule to do, against which the
+    learned policy (which also remembers its last 10 frames) can be read.
+
+    Args:
+        fov_deg: horizontal field of view (default: the env camera's, 60°).
+        range_m: sensing range (default: the Kinect's far clip, 4.5 m).
+        other arguments as :class:`OrcaController` (the numpy backend is used: RVO2's
+        simulator gives every agent every neighbour).
+    """
+
+    name = "orca_fov"
+
+    def __init__(self, fov_deg: float | None = None, range_m: float | None = None,
+                 **kwargs):
+        kwargs.setdefault("backend", "numpy")
+        if kwargs["backend"] != "numpy":
+            raise ValueError("OrcaFovController runs the numpy backend only (RVO2's simulator "
+                             "gives every agent every neighbour)")
+        super().__init__(**kwargs)
+        self.fov_deg, self.range_m = fov_deg, range_m
+
+    def sees(self, env: SwarmEnv) -> np.ndarray:
+        spec = env.depth_spec
+        half_fov = math.radians(self.fov_deg or spec.hfov_deg) / 2.0
+        rng = self.range_m or spec.max_range_m
+        pose = env.poses()
+        rel = pose[None, :, :2] - pose[:, None, :2]  # [i, j] = p_j - p_i
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+        bearing = np.arctan2(rel[..., 1], rel[..., 0]) - pose[:, None, 2]
+        bearing = np.abs(np.arctan2(np.sin(bearing), np.cos(bearing)))
+        half_width = np.arcsin(np.clip(C.ROBOT_RADIUS_M / np.maximum(dist, 1e-9), 0.0, 1.0))
+        out = (bearing - half_width <= half_fov) & (dist - C.ROBOT_RADIUS_M <= rng)
+        np.fill_diagonal(out, True)
+        return out

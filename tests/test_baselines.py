@@ -304,3 +304,22 @@ def _measure(argv: list[str]) -> None:
 
 if __name__ == "__main__":
     _measure(sys.argv[1:])
+
+
+def test_orca_fov_knows_only_the_robots_in_its_cameras_view():
+    from learner.baselines import CONTROLLERS, OrcaFovController
+
+    env = envsim.SwarmEnv("square", seed=0)
+    env.reset(seed=0)
+    # robot 0 at the origin facing +x; 1 ahead at 2 m, 2 behind, 3 ahead but 6 m away
+    env._pose[:4] = [[0, 0, 0], [2, 0, 0], [-2, 0, 0], [4.9, 3.0, 0]]
+    ctl = CONTROLLERS["orca_fov"]()
+    sees = ctl.sees(env)
+    assert sees[0].tolist() == [True, True, False, False]
+    # a body half inside the view's edge counts: 30° + its angular half-width
+    env._pose[1] = [1.0, np.tan(np.radians(38.0)), 0]
+    assert ctl.sees(env)[0, 1]
+    with pytest.raises(ValueError, match="numpy backend only"):
+        OrcaFovController(backend="rvo2")
+    r = evaluate("orca_fov", "swap", episodes=1, max_steps=50)
+    assert r["episodes"] == 1 and r["policy"] == "orca_fov"
