@@ -47,27 +47,18 @@ def main() -> None:
     half_fov = math.radians(env.depth_spec.hfov_deg) / 2
     acting = ActingNet(pol.net)
     cache = FrameFeatureCache(acting, env.n_agents) if acting.per_frame else None
+    gen = torch.Generator().manual_seed(args.seed)  # unused: deterministic actions
     hits, robots, collided_n = [], 0, 0
     for ep in range(args.episodes):
         obs = env.reset(seed=E.episode_seed(args.seed, ep))
         robots += env.n_robots
-        restart = np.ones(env.n_agents, bool)
+        restart = np.ones((1, env.n_agents), bool)
         while not env.done:
-            live = np.flatnonzero(env.alive)
-            with torch.no_grad():
-                if cache is not None:
-                    f = cache.push(live, envsim.depth_mm_to_m(obs.depth_mm[live, -1]),
-                                   restart[live])
-                    restart[:] = False
-                    a, _, _ = acting.act(None, obs.velocity[live], obs.goal[live],
-                                         deterministic=True, frame_features=f)
-                else:
-                    a, _, _ = acting.act(envsim.depth_mm_to_m(obs.depth_mm[live]),
-                                         obs.velocity[live], obs.goal[live], deterministic=True)
-            act = np.zeros((env.n_agents, 2), np.float32)
-            act[live] = a.numpy()
+            # the evaluation's own acting step (feature cache restarted at the reset)
+            (act,) = E._act_batched(acting, [env], [obs], True, gen,
+                                    None if cache is None else (cache, [0], env.n_agents,
+                                                                restart))
             active = env.alive.copy()
-            pose = env.poses().copy()
             out = env.step(act)
             obs = out.obs
             pose = env.poses()

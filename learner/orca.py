@@ -446,7 +446,7 @@ class OrcaController:
         if self.backend == "rvo2":
             out = self._rvo2(p, v, pref, alive)
         else:
-            out = self._numpy(env, p, v, pref, alive)
+            out = self._numpy(env, p, v, pref, alive, sees)
         cmd = track(env, out)
         cmd[~alive] = 0.0
         return self._guard(env, pose, cmd, alive)
@@ -537,8 +537,7 @@ class OrcaController:
         field-of-view-limited controller narrows this)."""
         return np.ones((env.n_agents, env.n_agents), dtype=bool)
 
-    def _numpy(self, env, p, v, pref, alive) -> np.ndarray:
-        sees = self.sees(env)
+    def _numpy(self, env, p, v, pref, alive, sees) -> np.ndarray:
         half = env.spec.arena_side_m / 2.0
         obstacles = env.spec.obstacles
         near = [closest_points(o, p) for o in obstacles]
