@@ -126,10 +126,13 @@ class SerialCollector:
         self.worker.close()
 
 
-def _node_id(_actor: Any) -> str:
+def _identity(_actor: Any) -> tuple[str, int]:
+    """The actor process's Ray node id and pid (run inside the actor)."""
+    import os
+
     import ray
 
-    return ray.get_runtime_context().get_node_id()
+    return ray.get_runtime_context().get_node_id(), os.getpid()
 
 
 class RayCollector:
@@ -180,14 +183,16 @@ class RayCollector:
         self.recovering: dict[int, float] = {}  # actor -> time it died
         self.deferred: dict[int, int] = {}  # actor -> collect calls held back while recovering
         self._probe_at: dict[int, float] = {}  # actor -> when to probe again
-        self._node_refs = {i: a.__ray_call__.remote(_node_id) for i, a in enumerate(self.actors)}
+        # First in each actor's queue, so it runs in the actor's first process: its node and pid
+        self._node_refs = {i: a.__ray_call__.remote(_identity) for i, a in enumerate(self.actors)}
         self.node_ids: list[str | None] = [None] * n
         self._errors = (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError)
         self._stats_refs: dict[Any, int] = {}  # stats call in flight -> actor
         self._stats: dict[int, dict[str, Any]] = {}  # actor -> its newest answered stats
-        # Each actor's process id from its stats: a new pid with no failed call and no
-        # fresh-weights batch is a restart Ray made invisible (the calls queued at the kill
-        # went to the new process, weights included); counted when its stats answer.
+        # Each actor's process id (from its creation-time identity call, then its stats): a
+        # new pid with no failed call and no fresh-weights batch is a restart Ray made
+        # invisible (the calls queued at the kill went to the new process, weights included);
+        # counted when its stats answer.
         self._pids: list[int | None] = [None] * n
         self._silent_restarts = 0
 
@@ -235,12 +240,12 @@ class RayCollector:
         return n
 
     def _probe(self, i: int) -> None:
-        self.probes[self.actors[i].__ray_call__.remote(_node_id)] = i
+        self.probes[self.actors[i].__ray_call__.remote(_identity)] = i
 
     def _on_probe(self, ref: Any) -> None:
         i = self.probes.pop(ref)
         try:
-            node = self.ray.get(ref)
+            node, pid = self.ray.get(ref)
         except self._errors:
             if time.monotonic() - self.recovering[i] > self.recovery_timeout_s:
                 raise RuntimeError(
@@ -248,7 +253,7 @@ class RayCollector:
                     "died; check the Ray logs (ray logs / /tmp/ray/session_latest)") from None
             self._probe_at[i] = time.monotonic() + self.PROBE_INTERVAL_S
             return
-        self.node_ids[i] = node
+        self.node_ids[i], self._pids[i] = node, pid  # the restarted process
         del self.recovering[i]
         for _ in range(self.deferred.pop(i, 0)):
             self.submit(i)
@@ -281,11 +286,9 @@ class RayCollector:
             try:
                 payload = self.ray.get(ref)
             except self._errors as e:
-                # The process is gone; Ray restarts it. Count it once, send weights again.
-                self.restarts[i] += 1
-                self.sent[i] = None
-                self.sent_stage[i] = 0  # a new process starts in stage 0
-                self._forget_process(i)
+                # The process is gone; Ray restarts it. Count it once, send weights and stage
+                # again (a new process starts in stage 0).
+                self.mark_restarted(i)
                 self.recovering[i] = time.monotonic()
                 self._probe(i)
                 return Result(i, DIED, error=e, wait_s=time.perf_counter() - t0)
@@ -301,9 +304,12 @@ class RayCollector:
         for i, ref in list(self._node_refs.items()):
             if ref in ready:
                 try:
-                    self.node_ids[i] = self.ray.get(ref)
+                    self.node_ids[i], pid = self.ray.get(ref)
                 except self._errors:
                     pass  # it died; its recovery probe records the new node
+                else:
+                    if self.restarts[i] == 0:  # the first process's pid, unless it was replaced
+                        self._pids[i] = pid
                 del self._node_refs[i]
 
     def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
@@ -322,6 +328,7 @@ class RayCollector:
     def actor_timing(self) -> dict[str, float]:
         """The newest stats each actor has answered, summed; asks again (behind its queued
         collect call, so it never waits) when the previous answer is in."""
+        self._resolve_nodes(timeout_s=0.0)  # the first processes' pids, to compare against
         if self._stats_refs:
             ready, _ = self.ray.wait(list(self._stats_refs), num_returns=len(self._stats_refs),
                                      timeout=0)
