@@ -22,7 +22,8 @@ max_task_retries=0)(RolloutWorker)``: Ray restarts a dead actor, the call it was
 (``RayActorError`` / ``ActorUnavailableError``, no silent retry), and the collector reports it
 once, waits for the restarted process, re-sends the weights and goes on. A kill between calls
 can fail no call at all (the queued ``set_weights`` and ``collect_bytes`` go to the new
-process); the stats' process id catches that case.
+process); comparing process ids (known from a creation-time call, then from the stats)
+catches that case.
 :class:`SerialCollector` runs the same calls in the learner's process, without Ray.
 """
 
