@@ -324,6 +324,9 @@ class RayCollector:
                     row["stats"] = self.ray.get(ref, timeout=30)
                 except Exception as e:  # a dead actor has no stats; say so
                     row["stats"] = {"error": f"{type(e).__name__}: {e}"}
+                else:  # a restart the run ended too soon to see: counted here
+                    self._check_pid(row["actor_id"], row["stats"].get("pid"))
+                    row["restarts"] = self.restarts[row["actor_id"]]
         return rows
 
     def actor_timing(self) -> dict[str, float]:
@@ -339,17 +342,19 @@ class RayCollector:
                     self._stats[i] = st = self.ray.get(ref)
                 except Exception:  # a dead actor answers later, after its restart
                     continue
-                pid = st.get("pid")
-                if self._pids[i] is not None and pid != self._pids[i] and \
-                        i not in self.recovering:
-                    self.mark_restarted(i)  # weights and stage go out again with its next call
-                    self._silent_restarts += 1
-                self._pids[i] = pid
+                self._check_pid(i, st.get("pid"))
         if not self._stats_refs:
             for i, a in enumerate(self.actors):
                 if i not in self.recovering:
                     self._stats_refs[a.stats.remote()] = i
         return timing_totals(list(self._stats.values()))
+
+    def _check_pid(self, i: int, pid: int | None) -> None:
+        """Actor ``i`` answered from process ``pid``: a new one is a restart no call showed."""
+        if self._pids[i] is not None and pid != self._pids[i] and i not in self.recovering:
+            self.mark_restarted(i)  # weights and stage go out again with its next call
+            self._silent_restarts += 1
+        self._pids[i] = pid
 
     def kill(self, i: int) -> None:
         """Kill actor ``i``'s process (Ray restarts it); for tests of the failure path."""

@@ -306,14 +306,19 @@ class Trainer:
             out = timing()
         except Exception:
             return {}
+        if self._count_silent_restarts():
+            self.run.write_actors(self.collector.info(), self.collector.mode)
+        return out
+
+    def _count_silent_restarts(self) -> int:
+        """Add the restarts the collector found from a changed pid to the counters."""
         take = getattr(self.collector, "take_silent_restarts", None)
         silent = take() if take is not None else 0
         if silent:
             self.counters["actor_restarts"] += silent
             self.display.message(f"[warn] {silent} actor process(es) were restarted by Ray "
                                  "between calls (a new pid); weights and stage go out again")
-            self.run.write_actors(self.collector.info(), self.collector.mode)
-        return out
+        return silent
 
     def _validation(self, update: int) -> dict[str, Any]:
         """Numbers of a finished validation, and a new one when it is due. The last update
@@ -367,6 +372,7 @@ class Trainer:
             self.checkpoint()
         try:
             self.run.write_actors(self.collector.info(with_stats=True), self.collector.mode)
+            self._count_silent_restarts()  # one the run ended before its stats answered
         except Exception as e:  # never lose the checkpoint and plots over a stats call
             self.display.message(f"[warn] could not read actor stats: {e}")
         plot_all(self.run.plots, self.episodes, self.last_batches, self.run.read_metrics(),

@@ -319,12 +319,16 @@ def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
         os.kill(victim, signal.SIGKILL)
         # Ray starts a new process for the actor: a third pid under the same raylet
         learner.wait_for("the restarted actor's process",
-                         lambda: set(rollout_workers(learner.pid)) - {victim, survivor}, 60)
-        # Train on long enough for the new process to start up and deliver fragments (a fixed
-        # step budget ended before that on a fast machine), then stop it cleanly.
+                         lambda: set(rollout_workers(learner.pid)) - {victim, survivor}, 150)
+        # Train on until the restart is counted (the new process has started up and answered:
+        # a failed call, a fresh-weights batch or a new pid; a fixed number of updates ended
+        # before that on a loaded machine, where the survivor alone kept training), and then
+        # for 10 more updates, with both actors; then stop it cleanly.
+        learner.wait_for("the restart counted in metrics.jsonl",
+                         lambda: metrics(run_dir)[-1]["actor_restarts"] >= 1, 180)
         restarted_at = metrics(run_dir)[-1]["update"]
-        learner.wait_for("20 more updates", lambda: metrics(run_dir)[-1]["update"]
-                         >= restarted_at + 20, 180)
+        learner.wait_for("10 more updates", lambda: metrics(run_dir)[-1]["update"]
+                         >= restarted_at + 10, 180)
         learner.proc.send_signal(signal.SIGTERM)
         out = learner.finish()
     assert "actor restarts 1" in out, tail(log)
@@ -332,7 +336,7 @@ def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
     rows = metrics(run_dir)
     check_updates_consecutive(rows)
     last = rows[-1]
-    assert last["actor_restarts"] == 1 and last["update"] >= restarted_at + 20
+    assert last["actor_restarts"] == 1 and last["update"] >= restarted_at + 10
     assert all(r["bad_batches"] == 0 and r["actor_errors"] == 0 for r in rows)
     after = [r for r in rows if r["actor_restarts"] == 1]
     assert after and after[0]["update"] > killed_at and len(after) >= 2  # updates went on
