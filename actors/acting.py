@@ -24,6 +24,9 @@ new weights); between refreshes the view does not follow the net. Outputs equal
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -119,25 +122,31 @@ class ActingNet:
 
     # ------------------------------------------------------------------ heads
 
+    def _check_features(self, frame_features) -> None:
+        want = (self.history, self.frame_features)
+        if not self.per_frame or frame_features.ndim != 3 or \
+                tuple(frame_features.shape[1:]) != want:
+            raise ValueError(f"frame_features must have shape (B, {want[0]}, {want[1]}) "
+                             f"and a per-frame net; got {tuple(frame_features.shape)}")
+
+    def _check_depth(self, d) -> None:
+        want = (self.history, self.net.height, self.net.width)
+        if d.ndim != 4 or tuple(d.shape[1:]) != want:
+            raise ValueError(f"depth_m must have shape (B, {', '.join(map(str, want))}); "
+                             f"got {tuple(d.shape)}")
+
     def _forward(self, depth_m, velocity, goal, frame_features):
         velocity, goal = _tensors(velocity, goal)
         if frame_features is not None:
-            want = (self.history, self.frame_features)
-            if not self.per_frame or frame_features.ndim != 3 or \
-                    tuple(frame_features.shape[1:]) != want:
-                raise ValueError(f"frame_features must have shape (B, {want[0]}, {want[1]}) "
-                                 f"and a per-frame net; got {tuple(frame_features.shape)}")
+            self._check_features(frame_features)
             w, b = self._fusion
             x = torch.addmm(b, frame_features.reshape(frame_features.shape[0], -1), w).relu_()
         else:
             (d,) = _tensors(depth_m)
-            want = (self.history, self.net.height, self.net.width)
-            if d.ndim != 4 or tuple(d.shape[1:]) != want:
-                raise ValueError(f"depth_m must have shape (B, {', '.join(map(str, want))}); "
-                                 f"got {tuple(d.shape)}")
+            self._check_depth(d)
             if self.per_frame:
                 b_ = d.shape[0]
-                f = self.encode_frames(d.reshape(b_ * self.history, *want[1:]))
+                f = self.encode_frames(d.reshape(b_ * self.history, *d.shape[2:]))
                 w, b = self._fusion
                 x = torch.addmm(b, f.reshape(b_, -1), w).relu_()
             else:
@@ -181,3 +190,302 @@ class ActingNet:
     def value(self, depth_m, velocity, goal, *, frame_features=None) -> torch.Tensor:
         return self._forward(depth_m, velocity, goal, frame_features)[1]
 
+
+
+# --------------------------------------------------------------------------- onnxruntime
+
+ACTING_BACKENDS = ("onnxruntime", "torch")
+_OPSET = 18
+
+
+def make_acting(net: PolicyNet, backend: str = "onnxruntime") -> ActingNet:
+    """The acting view of ``net`` for ``backend`` (``rollout.inference``): ``"onnxruntime"``
+    (:class:`OrtActingNet`) or ``"torch"`` (:class:`ActingNet`)."""
+    if backend == "torch":
+        return ActingNet(net)
+    if backend == "onnxruntime":
+        return OrtActingNet(net)
+    raise ValueError(f"inference={backend!r}; allowed: {' | '.join(ACTING_BACKENDS)}")
+
+
+class OrtActingNet(ActingNet):
+    """:class:`ActingNet`'s function run by ONNX Runtime: one ``session.run`` per call.
+
+    At the few to few dozen robots per call of a rollout step, the torch path still makes
+    ~40 operator calls, each with its own dispatch and setup; ONNX Runtime runs the same
+    graph from one call with pre-packed weights and fused conv + ReLU (measured 2.5-4x faster
+    than the torch path per call for the per-frame net, 1.5-2x for the stacked one:
+    ``benchmarks/acting_batch.py``). The graphs are built here, layer by layer, from the
+    net's weights (no exporter, a few milliseconds); :meth:`refresh` rebuilds the sessions
+    from the net's current weights (~10-20 ms, once per weights update in a worker).
+    The noise is drawn in torch, from the same generator as the torch path, and fed to the
+    graph, which adds it and computes the log-probability: both backends draw the same
+    actions up to float32 rounding, and a step is one ``torch.randn`` and one run.
+
+    Graphs: ``encode`` (per-frame net): ``frames_m (n, H, W)`` -> ``features (n, F)``;
+    ``heads``: ``frame_features (B, history, F)`` (per-frame) or ``depth_m (B, history, H, W)``
+    (stacked), ``velocity (B, 2)``, ``goal (B, 2)``, ``noise (B, 2)`` -> ``mean (B, 2)``,
+    ``value (B,)``, ``action (B, 2)``, ``logp (B,)``.
+    Threads: the calling process's torch intra-op threads at refresh (1 in a worker).
+    """
+
+    def __init__(self, net: PolicyNet):
+        try:
+            import onnx  # noqa: F401
+            import onnxruntime  # noqa: F401
+        except ImportError as e:  # a core dependency; say which option avoids it
+            raise ImportError(f"rollout.inference = 'onnxruntime' needs onnx and onnxruntime "
+                              f"({e}); install them or set rollout.inference = 'torch'") from e
+        super().__init__(net)
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        import onnxruntime as ort
+
+        super().refresh()  # the torch path's weights (kept: cheap, and a fallback view)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = max(1, torch.get_num_threads())
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.log_severity_level = 3
+        sessions = {k: ort.InferenceSession(m.SerializeToString(), so,
+                                            providers=["CPUExecutionProvider"])
+                    for k, m in _onnx_graphs(self.net).items()}
+        self._encode_sess = sessions.get("encode")
+        self._heads_sess = sessions["heads"]
+        self._step_sess = sessions.get("step")
+
+    @torch.no_grad()
+    def encode_frames(self, frames_m) -> torch.Tensor:
+        if not self.per_frame:
+            raise ValueError("encode_frames() needs encoder='per_frame'; this net is stacked")
+        x = _f32(frames_m)
+        if x.ndim != 3 or tuple(x.shape[1:]) != (self.net.height, self.net.width):
+            raise ValueError(f"frames_m must have shape (n, {self.net.height}, "
+                             f"{self.net.width}); got {tuple(x.shape)}")
+        if x.shape[0] == 0:
+            return torch.zeros(0, self.frame_features)
+        (f,) = self._encode_sess.run(None, {"frames_m": x})
+        return torch.from_numpy(f)
+
+    def _feeds(self, depth_m, velocity, goal, frame_features) -> dict[str, np.ndarray]:
+        feeds = {"velocity": _f32(velocity), "goal": _f32(goal)}
+        if frame_features is not None:
+            self._check_features(frame_features)
+            feeds["frame_features"] = _f32(frame_features)
+        else:
+            d = _f32(depth_m)
+            self._check_depth(d)
+            if self.per_frame:
+                b_ = d.shape[0]
+                f = self.encode_frames(d.reshape(b_ * self.history, *d.shape[2:]))
+                feeds["frame_features"] = f.numpy().reshape(b_, self.history, -1)
+            else:
+                feeds["depth_m"] = d
+        return feeds
+
+    def _forward(self, depth_m, velocity, goal, frame_features):
+        feeds = self._feeds(depth_m, velocity, goal, frame_features)
+        b = feeds["velocity"].shape[0]
+        if b == 0:
+            return torch.zeros(0, 2), torch.zeros(0)
+        feeds["noise"] = np.zeros((b, 2), np.float32)
+        mean, value = self._heads_sess.run(["mean", "value"], feeds)
+        return torch.from_numpy(mean), torch.from_numpy(value)
+
+    def _noise(self, b: int, deterministic: bool, generator) -> np.ndarray:
+        return (np.zeros((b, 2), np.float32) if deterministic else
+                torch.randn((b, 2), generator=generator).numpy())
+
+    @torch.no_grad()
+    def act_step(self, cache, slots, frames_m, restart, velocity, goal,
+                 deterministic: bool = False, generator: torch.Generator | None = None):
+        """:func:`act_on_new_frames` in one run of the ``step`` graph (per-frame net)."""
+        if not self.per_frame:
+            raise ValueError("act_step() needs encoder='per_frame'; this net is stacked")
+        slots = np.asarray(slots, np.int64)
+        n = len(slots)
+        if n == 0:
+            return torch.zeros(0, 2), torch.zeros(0), torch.zeros(0)
+        frames = _f32(frames_m)
+        if frames.shape != (n, self.net.height, self.net.width):
+            raise ValueError(f"frames_m must have shape ({n}, {self.net.height}, "
+                             f"{self.net.width}); got {tuple(frames.shape)}")
+        feeds = {"frames_m": frames, "previous": cache.previous(slots),
+                 "restart": np.asarray(restart, bool).reshape(n, 1, 1),
+                 "velocity": _f32(velocity), "goal": _f32(goal),
+                 "noise": self._noise(n, deterministic, generator)}
+        window, action, logp, value = self._step_sess.run(
+            ["window", "action", "logp", "value"], feeds)
+        cache.store(slots, window)
+        return torch.from_numpy(action), torch.from_numpy(logp), torch.from_numpy(value)
+
+    @torch.no_grad()
+    def act(self, depth_m, velocity, goal, deterministic: bool = False,
+            generator: torch.Generator | None = None, *, frame_features=None):
+        """As :meth:`ActingNet.act`, with the sampling inside the graph: the noise is drawn
+        here, from ``generator`` as the torch path draws it, and fed in."""
+        feeds = self._feeds(depth_m, velocity, goal, frame_features)
+        b = feeds["velocity"].shape[0]
+        if b == 0:
+            return torch.zeros(0, 2), torch.zeros(0), torch.zeros(0)
+        feeds["noise"] = self._noise(b, deterministic, generator)
+        action, logp, value = self._heads_sess.run(["action", "logp", "value"], feeds)
+        return torch.from_numpy(action), torch.from_numpy(logp), torch.from_numpy(value)
+
+
+def act_on_new_frames(net, cache, slots, frames_m, restart, velocity, goal,
+                      deterministic: bool = False, generator: torch.Generator | None = None):
+    """One rollout step of a per-frame net: each robot's newest ``(n, H, W)`` frame (metres)
+    goes into its window in ``cache`` (a :class:`~actors.policy.FrameFeatureCache`; ``restart``
+    marks robots whose episode starts with it) and the robots act on their windows. Returns
+    ``(action, logp, value)`` as :meth:`ActingNet.act`. An :class:`OrtActingNet` does it all
+    in one run; any other view (or the net itself) pushes, then acts."""
+    step = getattr(net, "act_step", None)
+    if step is not None:
+        return step(cache, slots, frames_m, restart, velocity, goal, deterministic, generator)
+    feats = cache.push(slots, frames_m, restart)
+    return net.act(None, velocity, goal, deterministic=deterministic, generator=generator,
+                   frame_features=feats)
+
+
+def _f32(x) -> np.ndarray:
+    """A C-contiguous float32 numpy array of a tensor or array (no copy when it is one)."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().numpy()
+    return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def _onnx_graphs(net: PolicyNet) -> dict[str, Any]:
+    """ONNX models of ``net``'s current weights, node for node as ``PolicyNet``:
+
+    - ``encode`` (per-frame): ``frames_m (n, H, W)`` -> ``features (n, F)``;
+    - ``heads``: ``frame_features (B, history, F)`` or ``depth_m (B, history, H, W)``,
+      ``velocity``, ``goal``, ``noise (B, 2)`` -> ``mean``, ``value``, ``action``, ``logp``;
+    - ``step`` (per-frame): one rollout step, ``frames_m (n, H, W)`` (each robot's new
+      frame), ``previous (n, history - 1, F)`` (its cached window without the oldest
+      entry), ``restart (n, 1, 1)`` (bool: the episode starts with this frame, so the
+      window is the new frame's features ``history`` times), velocity, goal, noise ->
+      ``window (n, history, F)`` and the heads' outputs.
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    f32 = TensorProto.FLOAT
+    H, W, L = net.height, net.width, net.history
+
+    class G:  # one graph's nodes and initializers
+        def __init__(self):
+            self.nodes: list = []
+            self.inits: dict[str, Any] = {}
+
+        def const(self, name: str, t) -> str:
+            a = t.detach().float().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+            dtype = np.int64 if a.dtype.kind in "iu" else np.float32  # shapes and axes: int
+            self.inits[name] = numpy_helper.from_array(np.ascontiguousarray(a, dtype), name)
+            return name
+
+        def node(self, op: str, inputs: list[str], output: str, **attrs) -> str:
+            self.nodes.append(helper.make_node(op, inputs, [output], **attrs))
+            return output
+
+        def dense(self, x: str, layer: nn.Linear, name: str, relu: bool = True) -> str:
+            w, b = self.const(f"{name}_w", layer.weight), self.const(f"{name}_b", layer.bias)
+            y = self.node("Gemm", [x, w, b], f"{name}_y" if relu else name, transB=1)
+            return self.node("Relu", [y], name) if relu else y
+
+        def conv_stack(self, x: str, prefix: str) -> str:
+            convs = [m for m in net.conv if isinstance(m, nn.Conv2d)]
+            for k, c in enumerate(convs):
+                w, b = self.const(f"{prefix}w{k}", c.weight), self.const(f"{prefix}b{k}", c.bias)
+                x = self.node("Conv", [x, w, b], f"{prefix}c{k}",
+                              kernel_shape=list(c.kernel_size), strides=list(c.stride))
+                x = self.node("Relu", [x], f"{prefix}r{k}")
+            return self.node("Flatten", [x], f"{prefix}flat", axis=1)
+
+        def model(self, inputs, outputs, name):
+            g = helper.make_graph(self.nodes, name, inputs, outputs, list(self.inits.values()))
+            m = helper.make_model(g, opset_imports=[helper.make_opsetid("", _OPSET)],
+                                  producer_name="depthswarm.actors.acting")
+            m.ir_version = 8
+            return m
+
+    def encode(g: G) -> str:
+        """frames_m -> features"""
+        x = g.node("Mul", ["frames_m", g.const("inv_range", np.float32(1.0 / net.max_range_m))],
+                   "x_scaled")
+        x = g.node("Unsqueeze", [x, g.const("axis1", np.array([1], np.int64))], "x_img")
+        return g.dense(g.conv_stack(x, "enc_"), net.frame_fc[0], "features")
+
+    def heads(g: G, depth: str) -> None:
+        """depth (frame_features or depth_m), velocity, goal, noise -> the four outputs"""
+        if net.per_frame:
+            x = g.dense(g.node("Flatten", [depth], "ff_flat", axis=1), net.conv_fc[0], "depth_x")
+        else:
+            x = g.node("Mul", [depth, g.const("inv_range", np.float32(1.0 / net.max_range_m))],
+                       "d_scaled")
+            x = g.dense(g.conv_stack(x, "st_"), net.conv_fc[0], "depth_x")
+        # state: [v_lin / LINEAR_MAX, v_ang / ANGULAR_MAX, dist / GOAL_SCALE_M, sin, cos]
+        vel = g.node("Mul", ["velocity", g.const("vel_scale", np.array(
+            [1.0 / LINEAR_MAX, 1.0 / ANGULAR_MAX], np.float32))], "vel_s")
+        g.nodes.append(helper.make_node("Split", ["goal", g.const("split11", np.array(
+            [1, 1], np.int64))], ["goal_d", "goal_b"], axis=1))
+        dist = g.node("Mul", ["goal_d", g.const("goal_scale", np.float32(1.0 / GOAL_SCALE_M))],
+                      "goal_ds")
+        state = g.node("Concat", [vel, dist, g.node("Sin", ["goal_b"], "goal_sin"),
+                                  g.node("Cos", ["goal_b"], "goal_cos")], "state", axis=1)
+        s = g.dense(g.dense(state, net.state_fc[0], "state_h1"), net.state_fc[2], "state_h2")
+        h = g.dense(g.node("Concat", [x, s], "merged_in", axis=1), net.merge[0], "merged")
+        raw = g.dense(h, net.mean_head, "raw_mean", relu=False)
+        raw_value = g.dense(h, net.value_head, "raw_value", relu=False)
+        g.nodes.append(helper.make_node("Split", [raw, g.const("split11", np.array(
+            [1, 1], np.int64))], ["raw_lin", "raw_ang"], axis=1))
+        lin = g.node("Mul", [g.node("Sigmoid", ["raw_lin"], "sig_lin"),
+                             g.const("lin_max", np.float32(LINEAR_MAX))], "mean_lin")
+        ang = g.node("Mul", [g.node("Tanh", ["raw_ang"], "tanh_ang"),
+                             g.const("ang_max", np.float32(ANGULAR_MAX))], "mean_ang")
+        mean = g.node("Concat", [lin, ang], "mean", axis=1)
+        g.node("Reshape", [raw_value, g.const("shape_b", np.array([-1], np.int64))], "value")
+        # sampling from fed noise: action = mean + noise * std, and its Gaussian
+        # log-probability sum(-noise^2 / 2 - log_std - log(2 pi) / 2) ((a - mean) / std == noise)
+        log_std = net.log_std.detach()
+        g.node("Add", [mean, g.node("Mul", ["noise", g.const("std", log_std.exp())], "scaled")],
+               "action")
+        half_sq = g.node("Mul", [g.node("Mul", ["noise", "noise"], "noise_sq"),
+                                 g.const("minus_half", np.float32(-0.5))], "half_sq")
+        terms = g.node("Sub", [half_sq, g.const("log_norm", log_std + _HALF_LOG_2PI)],
+                       "logp_terms")
+        g.node("ReduceSum", [terms, g.const("axes1", np.array([1], np.int64))], "logp",
+               keepdims=0)
+
+    def info(name, shape):
+        return helper.make_tensor_value_info(name, f32, shape)
+
+    state_in = [info("velocity", ["B", 2]), info("goal", ["B", 2]), info("noise", ["B", 2])]
+    outs = [info("mean", ["B", 2]), info("value", ["B"]), info("action", ["B", 2]),
+            info("logp", ["B"])]
+    out: dict[str, Any] = {}
+    g = G()
+    if net.per_frame:
+        heads(g, "frame_features")
+        out["heads"] = g.model([info("frame_features", ["B", L, net.frame_features]),
+                                *state_in], outs, "heads")
+        g = G()
+        encode(g)
+        out["encode"] = g.model([info("frames_m", ["B", H, W])],
+                                [info("features", ["B", net.frame_features])], "encode")
+        g = G()
+        f = g.node("Unsqueeze", [encode(g), g.const("axis1", np.array([1], np.int64))],
+                   "new_feature")
+        shifted = g.node("Concat", ["previous", f], "shifted", axis=1)
+        tiled = g.node("Expand", [f, g.const("window_shape", np.array(
+            [1, L, 1], np.int64))], "tiled")
+        g.node("Where", ["restart", tiled, shifted], "window")
+        heads(g, "window")
+        out["step"] = g.model(
+            [info("frames_m", ["B", H, W]), info("previous", ["B", L - 1, net.frame_features]),
+             helper.make_tensor_value_info("restart", TensorProto.BOOL, ["B", 1, 1]),
+             *state_in], [info("window", ["B", L, net.frame_features]), *outs], "step")
+    else:
+        heads(g, "depth_m")
+        out["heads"] = g.model([info("depth_m", ["B", L, H, W]), *state_in], outs, "heads")
+    return out

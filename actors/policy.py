@@ -340,6 +340,16 @@ class FrameFeatureCache:
         f = self.net.encode_frames(h.reshape(n * L, *h.shape[2:])).reshape(n, L, -1).numpy()
         self._features[slots] = np.concatenate([f[:, :1], f[:, :-1]], axis=1)
 
+    def previous(self, slots: np.ndarray) -> np.ndarray:
+        """``(n, history - 1, F)``: the slots' windows without their oldest entry (a copy),
+        what the next frame's features are appended to."""
+        return self._features[np.asarray(slots, np.int64), 1:]
+
+    def store(self, slots: np.ndarray, windows: np.ndarray) -> None:
+        """Set the slots' ``(n, history, F)`` windows (computed elsewhere, e.g. in one
+        onnxruntime run: ``actors.acting.OrtActingNet.act_step``)."""
+        self._features[np.asarray(slots, np.int64)] = windows
+
     @torch.no_grad()
     def push(self, slots: np.ndarray, frames_m, restart: np.ndarray) -> torch.Tensor:
         """Add each slot's newest ``(n, H, W)`` frame (metres); ``restart`` marks slots whose

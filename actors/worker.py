@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from actors.acting import ActingNet
+from actors.acting import ACTING_BACKENDS, act_on_new_frames, make_acting
 from actors.batch import TrajectoryBatch, needs_bootstrap, slot_first_rows
 from actors.policy import (
     FrameFeatureCache,
@@ -52,6 +52,8 @@ class RolloutWorker:
         scenario_kwargs: generator options for a built-in scenario (e.g. ``n_robots``).
         keep_full_history: also keep the env's own full depth history of every row and
             bootstrap observation of the last fragment in ``last_full_history`` (for tests).
+        inference: what runs the acting forward passes (``rollout.inference``):
+            ``"onnxruntime"`` (default) or ``"torch"``; the same function either way.
     """
 
     def __init__(
@@ -66,6 +68,7 @@ class RolloutWorker:
         *,
         scenario_kwargs: Mapping[str, Any] | None = None,
         keep_full_history: bool = False,
+        inference: str = "onnxruntime",
     ):
         import envsim  # here, so importing actors does not pick a GL backend
 
@@ -76,6 +79,8 @@ class RolloutWorker:
         ):
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ValueError(f"{name}={v!r} is out of range; allowed integers {lo}..{hi}")
+        if inference not in ACTING_BACKENDS:
+            raise ValueError(f"inference={inference!r}; allowed: {' | '.join(ACTING_BACKENDS)}")
         torch.set_num_threads(1)  # one core per actor; the learner owns the rest
         self._envsim = envsim
         self.actor_id = actor_id
@@ -105,7 +110,8 @@ class RolloutWorker:
         self.policy.eval()
         # Acting goes through an inference-only view of the net (actors/acting.py): the same
         # function, fewer per-call costs at a few robots per call; refreshed with the weights.
-        self._acting = ActingNet(self.policy)
+        self.inference = inference
+        self._acting = make_acting(self.policy, inference)
         # A per-frame net encodes each robot's new frame once and keeps the last `history`.
         self._features = (FrameFeatureCache(self._acting, n_envs * self.n_agents)
                           if self.policy.per_frame else None)
@@ -264,14 +270,13 @@ class RolloutWorker:
                     self._envsim.depth_mm_to_m(d_mm), v_in, g_in, generator=self._gen
                 )
             else:
-                feats = self._features.push(
+                act_t, logp_t, value_t = act_on_new_frames(
+                    self._acting, self._features,
                     np.concatenate([e * A + live[e] for e in range(E)]),
                     self._envsim.depth_mm_to_m(
                         np.concatenate([self._obs[e].depth_mm[live[e], -1] for e in range(E)])),
                     np.concatenate([self._ep_start[e, live[e]] for e in range(E)]),
-                )
-                act_t, logp_t, value_t = self._acting.act(
-                    None, v_in, g_in, generator=self._gen, frame_features=feats
+                    v_in, g_in, generator=self._gen,
                 )
             act_t, logp_t, value_t = act_t.numpy(), logp_t.numpy(), value_t.numpy()
             infer_s += time.perf_counter() - ti

@@ -1,12 +1,12 @@
 """One acting call (a rollout step's forward + sampling) against the robots per call, for
-both networks, through the ``nn.Module`` and through ``actors.acting.ActingNet``.
+both networks, through the ``nn.Module``, through ``actors.acting.ActingNet`` (the torch
+backend) and through ``actors.acting.OrtActingNet`` (onnxruntime, the default backend).
 
 A per-frame call is one new frame per robot through the frame encoder plus the fusion and
 heads over cached features; a stacked call is the whole 10-frame history through the stacked
 convs and heads. Each cell is the median of ``--calls`` calls on one torch thread (hot
 caches: in a worker, rendering between calls evicts the weights, so its numbers are higher;
-``actor_inference.py`` measures that). The ratio is stacked / per-frame, both through
-ActingNet, which is what the actors run.
+``actor_inference.py`` measures that). The ratios are stacked / per-frame on the same backend.
 
     python benchmarks/acting_batch.py [--batches 4,8,16,32] [--no-append]
 """
@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from _report import append_row, machine  # noqa: E402
 from actors import PolicyConfig  # noqa: E402
-from actors.acting import ActingNet  # noqa: E402
+from actors.acting import ActingNet, OrtActingNet  # noqa: E402
 from learner import config as C  # noqa: E402
 # isort: on
 
@@ -46,7 +46,7 @@ def median_ms(fn, calls: int) -> float:
 @torch.no_grad()
 def time_call(b: int, spec, nets, g: torch.Generator, calls: int) -> dict[str, float]:
     """Median ms of one acting call at ``b`` robots for each network and path."""
-    pf, apf, st, ast = nets
+    pf, apf, opf, st, ast, ost = nets
     depth = 0.5 + 4.0 * torch.rand(b, spec.history, spec.height, spec.width, generator=g)
     vel, goal = torch.rand(b, 2, generator=g), torch.rand(b, 2, generator=g)
     new = depth[:, -1].contiguous()
@@ -62,8 +62,10 @@ def time_call(b: int, spec, nets, g: torch.Generator, calls: int) -> dict[str, f
 
     return {"per-frame module": median_ms(per_frame(pf), calls),
             "per-frame ActingNet": median_ms(per_frame(apf), calls),
+            "per-frame onnxruntime": median_ms(per_frame(opf), calls),
             "stacked module": median_ms(stacked(st), calls),
-            "stacked ActingNet": median_ms(stacked(ast), calls)}
+            "stacked ActingNet": median_ms(stacked(ast), calls),
+            "stacked onnxruntime": median_ms(stacked(ost), calls)}
 
 
 def main() -> None:
@@ -77,19 +79,23 @@ def main() -> None:
     opts = C.policy_options(C.default().ppo)
     pf = PolicyConfig(**{**opts, "encoder": "per_frame"}).build(spec).eval()
     st = PolicyConfig(**{**opts, "encoder": "stacked"}).build(spec).eval()
-    apf, ast = ActingNet(pf), ActingNet(st)
+    views = (pf, ActingNet(pf), OrtActingNet(pf), st, ActingNet(st), OrtActingNet(st))
     g = torch.Generator().manual_seed(0)
     for b in (int(x) for x in args.batches.split(",")):
-        cells = time_call(b, spec, (pf, apf, st, ast), g, args.calls)
+        cells = time_call(b, spec, views, g, args.calls)
         ratio = cells["stacked ActingNet"] / cells["per-frame ActingNet"]
+        ratio_ort = cells["stacked onnxruntime"] / cells["per-frame onnxruntime"]
         print(f"{b:3d} robots: " + ", ".join(f"{k} {v:.3f} ms" for k, v in cells.items())
-              + f"; stacked / per-frame {ratio:.2f}x")
+              + f"; stacked / per-frame {ratio:.2f}x (ActingNet), {ratio_ort:.2f}x "
+              "(onnxruntime)")
         if not args.no_append:
             append_row(
-                "One acting call against robots per call (hot caches, 1 thread)",
+                "One acting call against robots per call, three backends (hot caches, "
+                "1 thread)",
                 ["robots", *(f"{k} ms" for k in cells), "stacked / per-frame (ActingNet)",
-                 "machine"],
-                [str(b), *(f"{v:.3f}" for v in cells.values()), f"{ratio:.2f}", machine()],
+                 "stacked / per-frame (onnxruntime)", "machine"],
+                [str(b), *(f"{v:.3f}" for v in cells.values()), f"{ratio:.2f}",
+                 f"{ratio_ort:.2f}", machine()],
                 ("python benchmarks/acting_batch.py " + " ".join(sys.argv[1:])).strip())
 
 

@@ -6,18 +6,23 @@ envs of ``--scenario``; the worker's own timers split env stepping (physics + re
 policy inference (everything between the observation and the action: depth conversion, the
 per-frame cache, the forward pass, sampling). Both workers see the same episodes (same seed).
 The per-frame worker also re-encodes its robots' histories at each fragment start, as it does
-after every weight update, so that cost is in its number. The ratio is stacked / default.
+after every weight update, so that cost is in its number. The ratio is stacked / default, of
+the medians of ``--repeats`` interleaved measurements.
 
-Both networks act through the worker's inference path (``actors.acting.ActingNet``);
-``--also-module`` measures them a second time acting through the ``nn.Module`` itself (the
-path before ActingNet) for the same episodes, so the row shows what that path is worth.
+Both networks act through each of ``--backends`` in turn (``rollout.inference``: ``onnxruntime``,
+the default, and ``torch``, the ``actors.acting.ActingNet`` path; ``module`` is the
+``nn.Module`` itself, the path before ActingNet), for the same episodes. The ratio that the
+row leads with is stacked / default on the first backend; every backend's pair is printed and
+recorded, and ``stacked torch / default`` compares against the stacked network as the actors
+ran it before onnxruntime.
 
 ``--trained`` gives each network a trained generalist's weights (``policies/default.pt``,
 per-frame, and ``policies/generalist_v2.pt``, stacked) so robots live as long as they do in
 training; with random weights robots die within a few steps and calls carry few robots.
 The row reports the robots per forward call, which is what the ratio depends on.
 
-    python benchmarks/actor_inference.py [--scenario circle --n-robots 8] [--also-module]
+    python benchmarks/actor_inference.py [--scenario circle --n-robots 8]
+    python benchmarks/actor_inference.py --backends onnxruntime,torch,module
     python benchmarks/actor_inference.py --scenario generalist --trained
 """
 
@@ -26,6 +31,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -43,16 +50,20 @@ TRAINED = {"per_frame": ROOT / "policies" / "default.pt",
            "stacked": ROOT / "policies" / "generalist_v2.pt"}
 
 
+BACKENDS = ("onnxruntime", "torch", "module")
+
+
 def infer_ms(encoder: str, args: argparse.Namespace,
-             module: bool = False) -> tuple[float, float, float]:
+             backend: str = "onnxruntime") -> tuple[float, float, float]:
     """(inference ms per agent-step, env ms per agent-step, robots per forward call) of one
-    worker; ``module``: act through the PolicyNet module instead of the worker's ActingNet."""
+    worker acting through ``backend`` (``module``: the PolicyNet module itself)."""
     ppo = C.default().ppo
     options = {**C.policy_options(ppo), "encoder": encoder}
     kwargs = {"n_robots": args.n_robots} if args.n_robots else {}
     w = RolloutWorker(0, None, args.scenario, n_envs=args.envs,
                       fragment_steps=args.fragment_steps, seed=0, policy_config=options,
-                      scenario_kwargs=kwargs)
+                      scenario_kwargs=kwargs,
+                      inference="torch" if backend == "module" else backend)
     if args.trained:
         from actors import state_dict_to_numpy
         from learner.evaluate import load_policy
@@ -60,7 +71,7 @@ def infer_ms(encoder: str, args: argparse.Namespace,
         if net.encoder != encoder:
             raise SystemExit(f"{TRAINED[encoder]} holds a {net.encoder} net, not {encoder}")
         w.set_weights(state_dict_to_numpy(net), 0)
-    if module:  # the same API; the worker's inference view swapped for the module itself
+    if backend == "module":  # the same API; the worker's inference view swapped for the module
         w._acting = w.policy
         if w._features is not None:
             w._features.net = w.policy
@@ -87,34 +98,48 @@ def main() -> None:
     p.add_argument("--fragments", type=int, default=3)
     p.add_argument("--trained", action="store_true",
                    help="trained generalist weights for both networks (policies/)")
-    p.add_argument("--also-module", action="store_true",
-                   help="also measure both networks acting through the nn.Module")
+    p.add_argument("--backends", default="onnxruntime,torch",
+                   help=f"comma-separated, first one leads the row: {' | '.join(BACKENDS)}")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="measure every pair this many times, interleaved; report medians")
     p.add_argument("--no-append", action="store_true")
     args = p.parse_args()
-    default, env_d, per_call = infer_ms("per_frame", args)
-    stacked, env_s, per_call_s = infer_ms("stacked", args)
+    backends = args.backends.split(",")
+    bad = [b for b in backends if b not in BACKENDS]
+    if bad or not backends:
+        raise SystemExit(f"--backends {args.backends!r}; allowed: {' | '.join(BACKENDS)}")
+    # --repeats rounds, each measuring every (backend, network) pair once, interleaved so that
+    # a slow spell of this shared VM hits both networks; the medians are reported.
+    runs: dict[tuple[str, str], list] = {}
+    for _ in range(args.repeats):
+        for b in backends:
+            for enc in ("per_frame", "stacked"):
+                runs.setdefault((b, enc), []).append(infer_ms(enc, args, b))
+    res = {b: tuple(tuple(float(np.median(x)) for x in zip(*runs[(b, enc)], strict=True))
+                    for enc in ("per_frame", "stacked")) for b in backends}
+    (default, env_d, per_call), (stacked, env_s, per_call_s) = res[backends[0]]
     ratio = stacked / default
     what = f"{args.scenario}" + (f" ({args.n_robots} robots)" if args.n_robots else "") + (
         ", trained weights" if args.trained else "")
-    print(f"{what}, {args.envs} envs x T={args.fragment_steps}: inference "
-          f"{default:.3f} ms/agent-step (per_frame) vs {stacked:.3f} (stacked): {ratio:.2f}x; "
-          f"env {env_d:.2f} / {env_s:.2f} ms/agent-step; robots per call {per_call:.1f} / "
-          f"{per_call_s:.1f}")
-    if args.also_module:
-        mod_d, _, _ = infer_ms("per_frame", args, module=True)
-        mod_s, _, _ = infer_ms("stacked", args, module=True)
-        print(f"  through the nn.Module: {mod_d:.3f} (per_frame) vs {mod_s:.3f} (stacked): "
-              f"{mod_s / mod_d:.2f}x; ActingNet is {mod_d / default:.2f}x (per_frame) and "
-              f"{mod_s / stacked:.2f}x (stacked) faster; stacked module / default ActingNet "
-              f"{mod_s / default:.2f}x")
+    print(f"{what}, {args.envs} envs x T={args.fragment_steps}, robots per call {per_call:.1f}"
+          f" / {per_call_s:.1f}; env {env_d:.2f} / {env_s:.2f} ms/agent-step")
+    for b, ((d, _, _), (st, _, _)) in res.items():
+        print(f"  {b:12s} inference {d:.3f} ms/agent-step (per_frame) vs {st:.3f} (stacked): "
+              f"{st / d:.2f}x")
+    others = "; ".join(f"{b} {d:.3f} / {st:.3f} ({st / d:.2f}x)"
+                       for b, ((d, _, _), (st, _, _)) in list(res.items())[1:]) or "-"
+    vs_torch = (f"{res['torch'][1][0] / default:.2f}" if "torch" in res else "-")
+    print(f"  stacked torch / default {backends[0]}: {vs_torch}x")
     if not args.no_append:
         append_row(
-            "Actor inference per agent-step in a worker: default vs stacked, both through "
-            "ActingNet (1 thread)",
-            ["scene", "envs x T", "robots per call", "default ms", "stacked ms", "ratio",
-             "env ms (for scale)", "machine"],
-            [what, f"{args.envs} x {args.fragment_steps}", f"{per_call:.1f}", f"{default:.3f}",
-             f"{stacked:.3f}", f"{ratio:.2f}", f"{env_d:.2f}", machine()],
+            "Actor inference per agent-step in a worker: default vs stacked, same backend "
+            "(1 thread)",
+            ["scene", "envs x T", "robots per call", "backend", "default ms", "stacked ms",
+             "ratio", "other backends: default / stacked ms (ratio)",
+             "stacked torch / default", "env ms (for scale)", "machine"],
+            [what, f"{args.envs} x {args.fragment_steps}", f"{per_call:.1f}", backends[0],
+             f"{default:.3f}", f"{stacked:.3f}", f"{ratio:.2f}", others, vs_torch,
+             f"{env_d:.2f}", machine()],
             ("python benchmarks/actor_inference.py " + " ".join(sys.argv[1:])).strip())
 
 

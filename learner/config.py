@@ -165,6 +165,9 @@ class RolloutConfig:
                              "versions behind the learner", "int", lo=0, hi=1_000_000)
     inflight_per_actor: int = _f(1, "collect calls queued per actor (backpressure)", "int",
                                  lo=1, hi=16)
+    inference: str = _f("onnxruntime", "what runs the actors' acting forward passes (the same "
+                        "function; onnxruntime is faster per call at rollout batch sizes)",
+                        "str", choices=("onnxruntime", "torch"))
 
     def __post_init__(self) -> None:
         _check("rollout", self)

@@ -72,7 +72,7 @@ import torch
 
 import envsim
 from actors import FrameFeatureCache, PolicyConfig, PolicyNet
-from actors.acting import ActingNet
+from actors.acting import ActingNet, act_on_new_frames, make_acting
 from envsim import constants as EC
 from learner import checkpoint as ckpt
 from learner import config as C
@@ -391,7 +391,7 @@ def _run(pol: Policy, pool: list, episodes: int, seed: int, deterministic: bool,
     slots = max(env.n_agents for env in pool)
     # The net acts through the actors' inference view (the same function, cheaper per call);
     # a per-frame net encodes each robot's new frame once per step and keeps the last ones.
-    acting = ActingNet(pol.net) if pol.net is not None else None
+    acting = make_acting(pol.net) if pol.net is not None else None
     cache = (FrameFeatureCache(acting, len(pool) * slots)
              if acting is not None and acting.per_frame else None)
     restart = np.ones((len(pool), slots), bool)
@@ -454,10 +454,9 @@ def _act_batched(net: ActingNet | PolicyNet, envs: list, obs: list, deterministi
         frames = np.concatenate([o.depth_mm[i, -1] for o, i in zip(obs, idx, strict=True)])
         slot = np.concatenate([k * n_slots + i for k, i in zip(ks, idx, strict=True)])
         fresh = np.concatenate([restart[k, i] for k, i in zip(ks, idx, strict=True)])
-        feats = cache.push(slot, envsim.depth_mm_to_m(frames), fresh)
+        action, _, _ = act_on_new_frames(net, cache, slot, envsim.depth_mm_to_m(frames), fresh,
+                                         vel, goal, deterministic=deterministic, generator=gen)
         restart[ks] = False
-        action, _, _ = net.act(None, vel, goal, deterministic=deterministic, generator=gen,
-                               frame_features=feats)
     action = action.numpy()
     out, i = [], 0
     for e, a in zip(envs, alive, strict=True):

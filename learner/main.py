@@ -254,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def worker_kwargs(i: int) -> dict[str, Any]:
         return dict(actor_id=i, env_config=env_cfg, scenario=spec, n_envs=r.envs_per_actor,
-                    fragment_steps=r.fragment_steps, seed=seed, policy_config=policy_config)
+                    fragment_steps=r.fragment_steps, seed=seed, policy_config=policy_config,
+                    inference=r.inference)
 
     ray = None
     if r.actors == 0:

@@ -10,6 +10,7 @@ import torch
 
 import envsim
 from actors import (
+    PolicyConfig,
     PolicyNet,
     RolloutWorker,
     TrajectoryBatch,
@@ -189,7 +190,33 @@ def test_env_error_in_reset_is_rebuilt_and_counted():
         w.close()
 
 
+@pytest.mark.parametrize("encoder", ["per_frame", "stacked"])
+def test_onnxruntime_and_torch_inference_collect_the_same_fragment(encoder):
+    """rollout.inference changes what runs the forward passes, not what they compute: the
+    same seed gives the same trajectory (actions, log-probs, values to float32 rounding; a
+    rounding difference could only move a robot by micrometres in 6 steps)."""
+    kw = dict(n_envs=2, fragment_steps=6, seed=4, policy_config={"encoder": encoder})
+    w1 = RolloutWorker(0, None, "square", inference="torch", **kw)
+    w2 = RolloutWorker(0, None, "square", inference="onnxruntime", **kw)
+    try:
+        torch.manual_seed(7)
+        weights = state_dict_to_numpy(PolicyConfig(encoder=encoder).build(w1.depth_spec))
+        for w in (w1, w2):
+            w.set_weights(weights, 1)
+        for _ in range(2):  # the second fragment starts from cached (refilled) features
+            b1, b2 = w1.collect(), w2.collect()
+            np.testing.assert_array_equal(b1.slot, b2.slot)
+            for name in ("action", "logp", "value", "boot_value"):
+                np.testing.assert_allclose(getattr(b2, name), getattr(b1, name),
+                                           rtol=1e-3, atol=1e-4, err_msg=name)
+    finally:
+        w1.close()
+        w2.close()
+
+
 def test_bad_arguments():
+    with pytest.raises(ValueError, match="inference='cuda'; allowed: onnxruntime | torch"):
+        RolloutWorker(0, None, "square", n_envs=1, inference="cuda")
     with pytest.raises(ValueError, match="n_envs"):
         RolloutWorker(0, None, "square", n_envs=0)
     with pytest.raises(ValueError, match="fragment_steps"):
