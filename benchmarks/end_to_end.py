@@ -15,8 +15,10 @@ decoding and weight publishing = transfer).
 
 With ``--baseline stacked`` both runs are the default config with 2 actors (``--actors 2``
 and the preset's envs, fragments, update size, epochs and minibatches unless given); the
-baseline sets ``ppo.encoder = "stacked"`` and ``ppo.segment_steps = 0``, the network and
-minibatches of release 2. Validation is off in both (``run.eval_every = 0``).
+baseline sets ``ppo.encoder = "stacked"``, ``ppo.segment_steps = 0`` and
+``rollout.inference = "torch"``: the network, minibatches and actor inference of release 2
+(torch, though through ``ActingNet`` rather than the module). Validation is off in both
+(``run.eval_every = 0``).
 
     python benchmarks/end_to_end.py [--total-steps 1536] [--no-append]
     python benchmarks/end_to_end.py --baseline stacked --total-steps 20480
@@ -138,7 +140,8 @@ def compare_encoders(a: argparse.Namespace) -> None:
     for key, v in (("epochs", a.epochs), ("minibatches", a.minibatches)):
         if v is not None:
             args += ["--set", f"ppo.{key}={v}"]
-    stacked_args = [*args, "--set", 'ppo.encoder="stacked"', "--set", "ppo.segment_steps=0"]
+    stacked_args = [*args, "--set", 'ppo.encoder="stacked"', "--set", "ppo.segment_steps=0",
+                    "--set", 'rollout.inference="torch"']
     workdir = Path(tempfile.mkdtemp(prefix="e2e_bench_"))
     try:
         default = run("default", args, workdir)
