@@ -8,12 +8,13 @@ drives:
 - ``submit(i)``: queue one ``collect_bytes`` call on actor ``i`` (preceded by
   ``set_weights`` when that actor has not got the published version yet);
 - ``wait() -> Result``: the next finished call (bytes, or the error it ended with);
-- ``info()``: one dict per actor for ``actors.json`` (id, node, restarts, and
+- ``info()``: one dict per actor for ``actors.json`` (id, node, pid, restarts, and
   ``max_inflight``: the most collect calls it had queued at once); ``shutdown()``;
 - ``actor_timing()``: the actors' latest cumulative timers summed (env step, inference,
   collect seconds and agent-steps), without blocking: where the actors' time goes;
 - ``mark_restarted(i)`` / ``take_silent_restarts()``: restarts no failed call revealed (a
-  fresh-weights batch, or a new process id in an actor's stats).
+  fresh-weights batch, or a new process id in an actor's stats);
+- ``take_recovered()``: actors back from a failed call (actor, new pid, seconds down).
 
 :class:`RayCollector` puts each version into the object store once (``ray.put``) and sends
 actors the reference; Ray resolves it in the actor's process, so weights cross the wire once
@@ -23,12 +24,15 @@ max_task_retries=0)(RolloutWorker)``: Ray restarts a dead actor, the call it was
 once, waits for the restarted process, re-sends the weights and goes on. A kill between calls
 can fail no call at all (the queued ``set_weights`` and ``collect_bytes`` go to the new
 process); comparing process ids (known from a creation-time call, then from the stats)
-catches that case.
+catches that case. A process killed while it still constructs the actor is replaced by Ray
+as a retry of the creation, not a restart (Ray's own restart count stays 0, no call had run,
+nothing is lost), and is not counted here either.
 :class:`SerialCollector` runs the same calls in the learner's process, without Ray.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -108,8 +112,8 @@ class SerialCollector:
         return Result(i, OK, payload=payload, wait_s=time.perf_counter() - t0)
 
     def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
-        row: dict[str, Any] = {"actor_id": 0, "node_id": "in-process", "restarts": 0,
-                               "max_inflight": self.max_inflight}
+        row: dict[str, Any] = {"actor_id": 0, "node_id": "in-process", "pid": os.getpid(),
+                               "restarts": 0, "max_inflight": self.max_inflight}
         if with_stats:
             row["stats"] = self.worker.stats()
         return [row]
@@ -119,6 +123,10 @@ class SerialCollector:
 
     def mark_restarted(self, i: int) -> None:
         """An in-process worker is never restarted; nothing to do."""
+
+    def take_recovered(self) -> list[tuple[int, int, float]]:
+        """An in-process worker never dies and comes back; nothing to report."""
+        return []
 
     def take_silent_restarts(self) -> int:
         return 0
@@ -196,6 +204,7 @@ class RayCollector:
         # counted when its stats answer.
         self._pids: list[int | None] = [None] * n
         self._silent_restarts = 0
+        self._recovered: list[tuple[int, int, float]] = []  # (actor, new pid, seconds down)
 
     def publish(self, weights: dict, version: int) -> None:
         self.weights_ref = self.ray.put(weights)  # once per version; actors get a reference
@@ -240,6 +249,12 @@ class RayCollector:
         n, self._silent_restarts = self._silent_restarts, 0
         return n
 
+    def take_recovered(self) -> list[tuple[int, int, float]]:
+        """``(actor, new pid, seconds since it died)`` of each actor that came back from a
+        failed call since the last call (its held-back collect calls are out again)."""
+        out, self._recovered = self._recovered, []
+        return out
+
     def _probe(self, i: int) -> None:
         self.probes[self.actors[i].__ray_call__.remote(_identity)] = i
 
@@ -255,7 +270,7 @@ class RayCollector:
             self._probe_at[i] = time.monotonic() + self.PROBE_INTERVAL_S
             return
         self.node_ids[i], self._pids[i] = node, pid  # the restarted process
-        del self.recovering[i]
+        self._recovered.append((i, pid, time.monotonic() - self.recovering.pop(i)))
         for _ in range(self.deferred.pop(i, 0)):
             self.submit(i)
 
@@ -315,8 +330,9 @@ class RayCollector:
 
     def info(self, with_stats: bool = False) -> list[dict[str, Any]]:
         self._resolve_nodes(timeout_s=10.0 if with_stats else 0.0)
-        rows = [{"actor_id": i, "node_id": self.node_ids[i], "restarts": self.restarts[i],
-                 "max_inflight": self.max_inflight[i]} for i in range(self.n)]
+        rows = [{"actor_id": i, "node_id": self.node_ids[i], "pid": self._pids[i],
+                 "restarts": self.restarts[i], "max_inflight": self.max_inflight[i]}
+                for i in range(self.n)]
         if with_stats:
             refs = [a.stats.remote() for a in self.actors]
             for row, ref in zip(rows, refs, strict=True):

@@ -65,6 +65,7 @@ class Trainer:
         self.episodes = EpisodeLog()
         self.last_batches: list[TrajectoryBatch] = []
         self.failures = [0] * collector.n
+        self._actors_seen: list = []  # (pid, restarts) per actor in the last actors.json
         self._t0 = time.perf_counter()
         self._wall_base = 0.0
         self._t_last = self._t0
@@ -306,8 +307,17 @@ class Trainer:
             out = timing()
         except Exception:
             return {}
-        if self._count_silent_restarts():
-            self.run.write_actors(self.collector.info(), self.collector.mode)
+        self._count_silent_restarts()
+        for i, pid, down_s in getattr(self.collector, "take_recovered", list)():
+            self.display.message(f"[info] actor {i} is back (process {pid}, {down_s:.1f} s "
+                                 "after it died); its collect calls go out again")
+        # actors.json follows the actors' processes: rewritten when a restart is counted or a
+        # (new) process id becomes known
+        rows = self.collector.info()
+        seen = [(r.get("pid"), r.get("restarts")) for r in rows]
+        if seen != self._actors_seen:
+            self.run.write_actors(rows, self.collector.mode)
+            self._actors_seen = seen
         return out
 
     def _count_silent_restarts(self) -> int:

@@ -315,17 +315,25 @@ def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
         victim, survivor = learner.wait_for(
             "two RolloutWorker processes",
             lambda: (p if len(p := rollout_workers(learner.pid)) == 2 else None))
+        # Both actors constructed and at work (their first calls ran: actors.json names both
+        # processes); a process killed while it still constructs is a retried creation, not
+        # a restart (tests/test_main_smoke.py)
+        learner.wait_for("both actors' pids in actors.json", lambda: {
+            a.get("pid") for a in actors_json(run_dir)} == {victim, survivor}, 120)
         killed_at = metrics(run_dir)[-1]["update"]
         os.kill(victim, signal.SIGKILL)
         # Ray starts a new process for the actor: a third pid under the same raylet
         learner.wait_for("the restarted actor's process",
                          lambda: set(rollout_workers(learner.pid)) - {victim, survivor}, 150)
-        # Train on until the restart is counted (the new process has started up and answered:
-        # a failed call, a fresh-weights batch or a new pid; a fixed number of updates ended
-        # before that on a loaded machine, where the survivor alone kept training), and then
-        # for 10 more updates, with both actors; then stop it cleanly.
+        # Train on until the restart is counted and the new process is at work (a fixed number
+        # of updates ended before that on a loaded machine, where the survivor alone kept
+        # training), and then for 10 more updates, with both actors; then stop it cleanly.
         learner.wait_for("the restart counted in metrics.jsonl",
                          lambda: metrics(run_dir)[-1]["actor_restarts"] >= 1, 180)
+        # the new process is up: actors.json names it (written when it answered a probe after
+        # a failed call, or when the restart was found from its own answer)
+        learner.wait_for("the restarted actor's pid in actors.json", lambda: any(
+            a.get("pid") not in (None, victim, survivor) for a in actors_json(run_dir)), 180)
         restarted_at = metrics(run_dir)[-1]["update"]
         learner.wait_for("10 more updates", lambda: metrics(run_dir)[-1]["update"]
                          >= restarted_at + 10, 180)

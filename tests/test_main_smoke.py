@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -141,3 +143,54 @@ def test_sync_mode_survives_an_actor_dying(tmp_path, ray_trainer_run):
     actors = json.loads(run.actors.read_text())["actors"]
     assert actors[0]["restarts"] == 1 and actors[1]["restarts"] == 0
     assert actors[0]["stats"]["policy_version"] >= 2  # the restarted actor got weights again
+
+
+def _first_rollout_process(timeout_s: float = 60.0) -> int:
+    """The pid of the first process titled ``ray::RolloutWorker`` (an actor that started
+    constructing its worker), polled from /proc."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for d in Path("/proc").iterdir():
+            try:
+                if d.name.isdigit() and (d / "comm").read_text().startswith("ray::RolloutWor"):
+                    return int(d.name)
+            except OSError:
+                continue
+        time.sleep(0.01)
+    raise AssertionError("no ray::RolloutWorker process appeared")
+
+
+class KilledAtBirthCollector:
+    """A real RayCollector one of whose actor processes is SIGKILLed as soon as it is titled
+    ``ray::RolloutWorker``: while it constructs the worker (imports, envs, sessions take
+    seconds), before its first call ran."""
+
+    def __new__(cls, *args, **kw):
+        from learner.collect import RayCollector
+
+        col = RayCollector(*args, **kw)
+        os.kill(_first_rollout_process(), signal.SIGKILL)
+        return col
+
+
+@pytest.mark.slow
+def test_an_actor_process_killed_while_it_constructs_does_not_stop_the_run(
+        tmp_path, ray_trainer_run):
+    """Whether the kill lands before the actor's first call (Ray retries the creation in a
+    new process: no call fails, nothing to count) or after it (a failed call: counted), the
+    run trains to the end, counts the restart at most once, and actors.json agrees with the
+    counters."""
+    cfg = C.resolve("default", None, {
+        "rollout": {"actors": 2, "envs_per_actor": 1, "fragment_steps": 8},
+        "ppo": {"update_agent_steps": 32, "minibatches": 2, "epochs": 1},
+        "run": {"run_dir": str(tmp_path / "run"), "total_steps": 320, "eval_every": 0}})
+    summary, run, _ = ray_trainer_run(KilledAtBirthCollector, cfg, fragment_steps=8)
+    assert summary["agent_steps"] >= 320 and summary["bad_batches"] == 0
+    assert summary["actor_restarts"] <= 1
+    actors = json.loads(run.actors.read_text())["actors"]
+    assert sum(a["restarts"] for a in actors) == summary["actor_restarts"]
+    assert run.read_metrics()[-1]["actor_restarts"] <= summary["actor_restarts"]
+    # the other actor ran from start to end, in the process actors.json names (the killed
+    # one may still be coming back when a run this short ends: its stats are an error)
+    assert any(a["stats"].get("fragments", 0) >= 1 and a["pid"] == a["stats"]["pid"]
+               for a in actors), actors
