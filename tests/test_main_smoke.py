@@ -147,17 +147,28 @@ def test_sync_mode_survives_an_actor_dying(tmp_path, ray_trainer_run):
 
 def _first_rollout_process(timeout_s: float = 60.0) -> int:
     """The pid of the first process titled ``ray::RolloutWorker`` (an actor that started
-    constructing its worker), polled from /proc."""
+    constructing its worker) among this process's descendants (the embedded cluster's; never
+    another Ray's on the machine), polled from /proc."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        parent, comm = {}, {}
         for d in Path("/proc").iterdir():
-            try:
-                if d.name.isdigit() and (d / "comm").read_text().startswith("ray::RolloutWor"):
-                    return int(d.name)
-            except OSError:
+            if not d.name.isdigit():
                 continue
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                parent[int(d.name)], comm[int(d.name)] = int(fields[1]), (d / "comm").read_text()
+            except (OSError, IndexError, ValueError):
+                continue
+        mine, frontier = set(), {os.getpid()}
+        while frontier:
+            frontier = {p for p, pp in parent.items() if pp in frontier} - mine
+            mine |= frontier
+        hits = sorted(p for p in mine if comm[p].startswith("ray::RolloutWor"))
+        if hits:
+            return hits[0]
         time.sleep(0.01)
-    raise AssertionError("no ray::RolloutWorker process appeared")
+    raise AssertionError("no ray::RolloutWorker process appeared under this test")
 
 
 class KilledAtBirthCollector:
