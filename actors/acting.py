@@ -247,6 +247,8 @@ class OrtActingNet(ActingNet):
         so.intra_op_num_threads = max(1, torch.get_num_threads())
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        # no busy-waiting pool threads between calls: they would take CPU from rendering
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         so.log_severity_level = 3
         sessions = {k: ort.InferenceSession(m.SerializeToString(), so,
                                             providers=["CPUExecutionProvider"])
