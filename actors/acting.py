@@ -242,7 +242,7 @@ class OrtActingNet(ActingNet):
     def refresh(self) -> None:
         import onnxruntime as ort
 
-        super().refresh()  # the torch path's weights (kept: cheap, and a fallback view)
+        # (not ActingNet.refresh: the torch path's weight copies are never used here)
         so = ort.SessionOptions()
         so.intra_op_num_threads = max(1, torch.get_num_threads())
         so.inter_op_num_threads = 1
