@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -37,6 +38,7 @@ from runtime.preprocess import Camera, FrameError, Resampler, check_frame
 METHODS = ("auto", "point", "area")
 
 STALE_AFTER_S = 0.5
+PADDED_WARN = 0.1  # warn when the sensor leaves more than this share of the view's width padded
 
 
 class Command(NamedTuple):
@@ -141,6 +143,8 @@ class Policy:
             averaged blocks, ``render_scale > 1``, else ``"point"``), ``"point"`` or
             ``"area"`` (:class:`runtime.preprocess.Resampler`).
         pad: ``"edge"`` (default) or ``"far"``, where the sensor sees less than the policy.
+            A sensor that leaves more than 10 % of the view's width padded gets a
+            ``RuntimeWarning`` (``policy.padded_fraction`` is the padded share of the image).
         stale_after_s: stop when the newest frame is older than this.
         stop_at_goal: stop within the contract's goal radius.
     """
@@ -158,6 +162,16 @@ class Policy:
             method = "area" if c.render_scale > 1 else "point"
         self.resampler = Resampler(self.camera, self.target, c.min_range_m, c.max_range_m,
                                    method=method, pad=pad)
+        self.padded_fraction = self.resampler.padded_fraction
+        if self.resampler.padded_width_fraction > PADDED_WARN:
+            t, s = self.target, self.camera
+            seen = 1.0 - self.resampler.padded_width_fraction
+            warnings.warn(
+                f"the sensor ({s.width}x{s.height} at {s.hfov_deg:.0f} deg) sees only {seen:.0%} "
+                f"of the width of the policy's trained view ({t.width}x{t.height} at "
+                f"{t.hfov_deg:.0f} deg); the rest is padded (pad={pad!r}) and the policy never "
+                "trained blind there. Use a sensor at least as wide, or a policy trained for "
+                "this camera (--set env.camera.hfov_deg=...)", RuntimeWarning, stacklevel=2)
         if not stale_after_s > 0:
             raise ValueError(f"stale_after_s={stale_after_s!r}; must be > 0 s")
         self.stale_after_s = float(stale_after_s)

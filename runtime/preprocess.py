@@ -154,6 +154,8 @@ class Resampler:
         inside_x = np.clip(self._ex, 0, sensor.width)
         cover = (np.ptp(inside_y) / np.ptp(self._ey)) * (np.ptp(inside_x) / np.ptp(self._ex))
         self.padded_fraction = float(max(0.0, 1.0 - cover))
+        # ... and of its width alone (the bearings it is blind to; what avoidance needs)
+        self.padded_width_fraction = float(max(0.0, 1.0 - np.ptp(inside_x) / np.ptp(self._ex)))
         self._plan = {"y": self._axis_plan(self._ey, sensor.height),
                       "x": self._axis_plan(self._ex, sensor.width)}
 

@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 import venv
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -148,7 +149,13 @@ def test_a_policy_with_another_camera_exports_its_own_contract(tmp_path):
                       "update": 7, "learner": {"net": net.state_dict()}, "trainer": {},
                       "config_toml": C.dumps(cfg)}, src)
     r = export_onnx(src, tmp_path / "wide.onnx")
-    pol = runtime.load(r["path"], Camera.from_fov(640, 480, 57.0))
+    # a 57-degree sensor leaves the sides of a 75-degree view blind: padded, with a warning
+    with pytest.warns(RuntimeWarning, match=r"sees only 71% of the width .*96x72 at 75 deg"):
+        pol = runtime.load(r["path"], Camera.from_fov(640, 480, 57.0))
+    assert pol.padded_fraction > 0.29
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a sensor as wide as the view: no warning
+        assert runtime.load(r["path"], Camera.from_fov(960, 720, 75.0)).padded_fraction < 1e-6
     c = pol.contract
     assert (c.width, c.height, c.hfov_deg, c.min_range_m, c.max_range_m) == (96, 72, 75.0, 0.3,
                                                                               6.0)
