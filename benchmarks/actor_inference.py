@@ -16,10 +16,11 @@ row leads with is stacked / default on the first backend; every backend's pair i
 recorded, and ``stacked torch / default`` compares against the stacked network as the actors
 ran it before onnxruntime.
 
-``--trained`` gives each network a trained generalist's weights (``policies/default.pt``,
-per-frame, and ``policies/generalist_v2.pt``, stacked) so robots live as long as they do in
-training; with random weights robots die within a few steps and calls carry few robots.
-The row reports the robots per forward call, which is what the ratio depends on.
+``--trained`` gives each network a trained generalist's weights (``policies/generalist_v4.pt``,
+per-frame, and ``policies/generalist_v2.pt``, stacked; both the paper's 80x64 camera, which the
+worker here renders) so robots live as long as they do in training; with random weights
+robots die within a few steps and calls carry few robots. The row reports the robots per
+forward call, which is what the ratio depends on.
 
     python benchmarks/actor_inference.py [--scenario circle --n-robots 8]
     python benchmarks/actor_inference.py --backends onnxruntime,torch,module
@@ -46,7 +47,7 @@ from learner import config as C  # noqa: E402
 
 
 ROOT = Path(__file__).resolve().parent.parent
-TRAINED = {"per_frame": ROOT / "policies" / "default.pt",
+TRAINED = {"per_frame": ROOT / "policies" / "generalist_v4.pt",
            "stacked": ROOT / "policies" / "generalist_v2.pt"}
 
 

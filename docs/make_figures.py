@@ -106,7 +106,7 @@ def suite_table(suites: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def sweep_plot(sweeps: dict[str, dict], out: Path) -> None:
+def sweep_plot(sweeps: dict[str, dict], out: Path, prefix: str = "") -> None:
     """Success and collision rate against the robot count of the circle sweep suite."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for name, res in sweeps.items():
@@ -122,7 +122,7 @@ def sweep_plot(sweeps: dict[str, dict], out: Path) -> None:
         ax.set_ylim(0, 1)
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(out / "circle_sweep.png", dpi=90)
+    fig.savefig(out / f"{prefix}circle_sweep.png", dpi=90)
     plt.close(fig)
 
 
@@ -131,7 +131,7 @@ def eval_table(eval_dir: Path) -> str:
              "mean speed m/s | min separation m |", "|---|---|---|---|---|---|---|---|---|"]
     for f in sorted(eval_dir.glob("*.json")):
         d = json.loads(f.read_text())
-        if "scenes" in d:  # a suite report: see suite_table()
+        if "scenes" in d or "success_rate" not in d:  # a suite report (suite_table) or other
             continue
         scen = d["scenario"] + (f" ({d['n_robots']} robots)" if d.get("n_robots") else "")
         lines.append(
@@ -147,7 +147,7 @@ def main() -> None:
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
     ap.add_argument("--eval", default="docs/eval", help="folder of evaluate --json files")
     ap.add_argument("--out", default="docs/figures")
-    ap.add_argument("--prefix", default="", help="prefix of the curve figures' file names")
+    ap.add_argument("--prefix", default="", help="prefix of the figures' file names")
     ap.add_argument("--suite", action="append", default=[],
                     help="NAME=SUITE_JSON (repeatable): one side-by-side suite table")
     ap.add_argument("--sweep", action="append", default=[],
@@ -166,7 +166,7 @@ def main() -> None:
     sweeps = {k: json.loads(Path(v).read_text())
               for k, v in (item.split("=", 1) for item in args.sweep)}
     if sweeps:
-        sweep_plot(sweeps, out)
+        sweep_plot(sweeps, out, args.prefix)
     if not load and not sweeps:
         print(eval_table(Path(args.eval)))
 

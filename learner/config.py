@@ -300,6 +300,9 @@ def paper() -> TrainConfig:
 
 DEFAULT_SENSOR = {"noise_scale": 1.0, "dropout": 0.01, "height_jitter_m": 0.02,
                   "pitch_jitter_deg": 2.0}
+# A 120-degree depth camera (Azure Kinect / Orbbec Femto wide mode) at 120 x 40 px: about the
+# pixels of the paper's 80 x 64, so the same render and encoder cost, 60 degrees vertical.
+DEFAULT_CAMERA = {"width": 120, "height": 40, "hfov_deg": 120.0}
 
 
 def default() -> TrainConfig:
@@ -334,6 +337,11 @@ def default() -> TrainConfig:
       the end (6M, ~2.5 h on 2 cores) the ``careful`` stage: the same scenes weighted toward
       dense circles and doors, collisions -25 instead of -15 and a near-miss (proximity)
       penalty; release 3, trained without it, failed mostly by collisions (31 % -> 16 %).
+    - a 120-degree camera at 120 x 40 px (``DEFAULT_CAMERA``; the paper's is 60 degrees at
+      80 x 64, kept by ``paper``): with 60 degrees, 89 % of robot-robot collisions on a
+      16-robot circle had neither robot in the other's view, and ORCA told only what a
+      60-degree view holds fails circles too (``docs/results.md``). The same pixel count,
+      so the same render and encoder cost.
     - mild sensor realism (``DEFAULT_SENSOR``): Kinect-like range-dependent depth noise,
       1 % missing pixels, +-2 cm camera height and +-2 deg pitch per episode, so the policy
       does not depend on a perfect renderer.
@@ -355,7 +363,7 @@ def default() -> TrainConfig:
                        collision_ends="agent",
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
-                       camera=dict(DEFAULT_SENSOR)),
+                       camera={**DEFAULT_CAMERA, **DEFAULT_SENSOR}),
         run=RunConfig(total_steps=6_000_000, eval_every=40, eval_episodes=4),
     )
 

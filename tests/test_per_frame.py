@@ -193,8 +193,13 @@ def test_evaluation_cache_acts_as_the_full_history_would():
         env.close()
 
 
-def test_the_shipped_default_policy_is_the_per_frame_network():
-    pol = load_policy(ROOT / "policies" / "default.pt")
+@pytest.mark.parametrize("name, camera", [("default.pt", (120, 40, 120.0)),
+                                          ("generalist_v4.pt", (80, 64, 60.0))])
+def test_the_shipped_per_frame_policies_load_and_act_with_their_own_camera(name, camera):
+    pol = load_policy(ROOT / "policies" / name)
     assert pol.net.encoder == "per_frame" and pol.train_config.ppo.segment_steps > 0
+    cam = envsim.CameraConfig(**pol.train_config.env.camera)
+    assert (cam.width, cam.height, cam.hfov_deg) == camera
+    assert (pol.net.width, pol.net.height) == camera[:2]
     r = evaluate(pol, "swap", episodes=1, max_steps=60)
     assert r["episodes"] == 1
