@@ -104,7 +104,7 @@ def test_two_ray_actors_train_three_updates(tmp_path):
     assert {"latest.pt", "ckpt_000002.pt", "ckpt_000003.pt"} <= names
     state = ckpt.load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     assert state["update"] == 3
-    learner = Learner(envsim.CameraConfig().spec, cfg.ppo)
+    learner = Learner(envsim.CameraConfig(**cfg.env.camera).spec, cfg.ppo)
     learner.load_state_dict(state["learner"])
     assert learner.version == 3 and learner.agent_steps == rows[-1]["agent_steps"]
 
