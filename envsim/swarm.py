@@ -25,6 +25,7 @@ from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
 from envsim.mix import Curriculum, SceneMix, build_source, capacity
 from envsim.reward import TERMS, RewardConfig, reward_terms
+from envsim.route import Route
 from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
 from envsim.world import TOP_VIEW_PX, agent_name, build_mjcf, wrap_angle
@@ -45,6 +46,12 @@ class EnvConfig:
     collision_ends: Literal["episode", "agent"] = "episode"
     """"episode": any collision ends the episode for everyone (the paper; robots that did not
     collide are truncated). "agent": only the robots that collided leave."""
+    goal_input: Literal["goal", "waypoint"] = "goal"
+    """What the ``goal`` observation points at. "goal": the robot's goal (the paper).
+    "waypoint": the next waypoint of the shortest path to it round the scene's walls and
+    obstacles (:class:`envsim.route.Route`, a global planner on a map of the static scene),
+    and the progress reward then counts that path's length instead of the straight distance.
+    Success is reaching the goal either way."""
 
     def __post_init__(self) -> None:
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
@@ -58,6 +65,8 @@ class EnvConfig:
         if self.collision_ends not in ("episode", "agent"):
             raise ValueError(
                 f"collision_ends={self.collision_ends!r}; allowed 'episode' or 'agent'")
+        if self.goal_input not in ("goal", "waypoint"):
+            raise ValueError(f"goal_input={self.goal_input!r}; allowed 'goal' or 'waypoint'")
 
     @classmethod
     def from_flat(cls, **kw: Any) -> EnvConfig:
@@ -160,6 +169,9 @@ class SwarmEnv:
         self._frame = np.zeros((n, cam.height, cam.width), dtype=np.uint16)
         self._pose = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
+        self._target = self.goals  # what the goal observation points at (see goal_input)
+        self._route: Route | None = None
+        self._path_m = np.zeros(n)  # each robot's distance to go (its route's with waypoints)
         self._vel = np.zeros((n, 2), dtype=np.float32)
         self.alive = np.zeros(n, dtype=bool)
         self.n_robots = first.n_robots  # robots in the current episode (<= n_agents)
@@ -250,7 +262,22 @@ class SwarmEnv:
         mujoco.mj_kinematics(self.model, self.data)
         self._render(self.alive)
         self._hist[:] = self._frame[:, None]
+        self._plan(self.alive, new_goals=True)
         return self._obs()
+
+    def _plan(self, which: np.ndarray, new_goals: bool = False) -> None:
+        """Each robot's target and distance to go, for the robots ``which``."""
+        if self.config.goal_input == "goal":
+            self._target = self.goals
+            self._path_m = self._goal_dist()
+            return
+        if new_goals or self._route is None:
+            old = None if self._route is None else self._route.roadmap
+            self._route = Route(self.spec.obstacles, self.spec.arena_side_m, self.goals,
+                                roadmap=old)
+        target, length = self._route.plan(self._pose[:, :2], which)
+        self._target = target
+        self._path_m = np.where(which, length, self._path_m)
 
     def step(self, actions: np.ndarray) -> StepOut:
         if self._needs_reset:
@@ -261,7 +288,9 @@ class SwarmEnv:
         active = self.alive.copy()
         v = np.where(active, act[:, 0], 0.0)
         w = np.where(active, act[:, 1], 0.0)
-        d_prev = self._goal_dist()
+        # distance to go before the move: the straight one, or the route's as the last plan
+        # left it (poses change only in step and reset)
+        d_prev = self._goal_dist() if cfg.goal_input == "goal" else self._path_m.copy()
         reached = np.zeros(n, dtype=bool)
         collided = np.zeros(n, dtype=bool)
         h = self.dt / cfg.substeps
@@ -276,7 +305,8 @@ class SwarmEnv:
             mujoco.mj_collision(self.model, self.data)
             collided |= self._contacts() & moving
             reached |= (self._goal_dist() < r_goal) & moving & ~collided
-        progress = d_prev - self._goal_dist()
+        self._plan(active)
+        progress = np.where(active, d_prev - self._path_m, 0.0)
         gap = self._robot_gaps(active) if cfg.reward.uses_proximity else None
         terms = reward_terms(cfg.reward, progress, reached, collided, w, gap)
         for t in TERMS:
@@ -321,6 +351,11 @@ class SwarmEnv:
             raise ValueError(f"actions contain NaN or inf for robot(s) {rows}: {a[rows].tolist()}")
         a = np.nan_to_num(a)
         return np.clip(a, ACTION_LOW, ACTION_HIGH)
+
+    def targets(self) -> np.ndarray:
+        """(n, 2) float64 what each robot's goal observation points at: its goal, or with
+        ``goal_input = "waypoint"`` its next waypoint (odometry frame, metres)."""
+        return np.array(self._target, dtype=np.float64)
 
     def poses(self) -> np.ndarray:
         """(n, 3) float64 [x m, y m, heading rad]; robots that left keep their last pose."""
@@ -394,7 +429,7 @@ class SwarmEnv:
         self.render_s += time.perf_counter() - t0
 
     def _obs(self) -> BatchObs:
-        d = self.goals - self._pose[:, :2]
+        d = self._target - self._pose[:, :2]
         dist = np.hypot(d[:, 0], d[:, 1])
         bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - self._pose[:, 2])
         goal = np.stack([dist, bearing], axis=1).astype(np.float32)

@@ -174,6 +174,7 @@ class RolloutConfig:
 
 
 COLLISION_ENDS = ("episode", "agent")
+GOAL_INPUTS = ("goal", "waypoint")
 
 
 @dataclass(frozen=True)
@@ -194,6 +195,10 @@ class EnvSection:
                              "str", choices=COLLISION_ENDS)
     reward: dict = _f({}, "envsim RewardConfig fields, e.g. progress_weight = 2.5", "table")
     camera: dict = _f({}, "envsim CameraConfig fields, e.g. render_scale = 10", "table")
+    goal_input: str = _f("goal", "what the goal observation points at: the goal (the paper) or "
+                         "the next waypoint of the shortest path round the static walls and "
+                         "obstacles, as a global planner on a map gives a local policy (the "
+                         "progress reward then follows that path)", "str", choices=GOAL_INPUTS)
 
     def __post_init__(self) -> None:
         _check("env", self)
@@ -411,7 +416,7 @@ def build_env(env: EnvSection) -> tuple[Any, Any]:
         raise wrap(f"env.reward = {env.reward!r}", e) from None
     try:
         cfg = envsim.EnvConfig(camera=camera, reward=reward, max_steps=env.max_steps,
-                               collision_ends=env.collision_ends)
+                               collision_ends=env.collision_ends, goal_input=env.goal_input)
     except (TypeError, ValueError) as e:
         raise wrap("env", e) from None
     try:

@@ -141,17 +141,24 @@ def _config_from_text(text: str, source: str) -> C.TrainConfig:
 
 
 def _env_config(cfg: C.TrainConfig | None, max_steps: int,
-                base: envsim.EnvConfig | None = None) -> envsim.EnvConfig:
-    """The evaluation env: a checkpoint's camera and reward (or ``base``), per-agent endings."""
+                base: envsim.EnvConfig | None = None,
+                goal_input: str | None = None) -> envsim.EnvConfig:
+    """The evaluation env: a checkpoint's camera, reward and goal input (or ``base``'s),
+    per-agent endings; ``goal_input`` overrides the goal input."""
     if cfg is not None:
         try:
             base = envsim.EnvConfig(camera=envsim.CameraConfig(**cfg.env.camera),
-                                    reward=envsim.RewardConfig(**cfg.env.reward))
+                                    reward=envsim.RewardConfig(**cfg.env.reward),
+                                    goal_input=cfg.env.goal_input)
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"saved env.camera / env.reward rejected: {e}") from None
     base = base or envsim.EnvConfig()
+    if goal_input is not None and goal_input not in C.GOAL_INPUTS:
+        raise EvaluationError(f"--goal-input {goal_input!r} is invalid; allowed: "
+                              f"{' | '.join(C.GOAL_INPUTS)}")
     return envsim.EnvConfig(camera=base.camera, reward=base.reward, max_steps=max_steps,
-                            dt_s=base.dt_s, substeps=base.substeps, collision_ends="agent")
+                            dt_s=base.dt_s, substeps=base.substeps, collision_ends="agent",
+                            goal_input=goal_input or base.goal_input)
 
 
 def resolve_policy(policy: Any) -> Policy:
@@ -317,7 +324,8 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
              seed: int = 0, deterministic: bool = True, envs: int = 1,
              env_config: envsim.EnvConfig | None = None, plot_dir: str | Path | None = None,
              plot_episodes: int = 4, gif_episodes: int = 1,
-             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[int, int], None] | None = None,
+             goal_input: str | None = None) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy`` on ``scenario`` and return the report dict.
 
     Args:
@@ -337,6 +345,8 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
             ``episode_NNN.gif`` (the first ``gif_episodes``: top view beside robot_0's newest
             depth frame) there.
         progress: called as ``progress(done, episodes)`` after each episode.
+        goal_input: ``"goal"`` or ``"waypoint"`` (see ``envsim.EnvConfig.goal_input``);
+            None = the checkpoint's (or ``env_config``'s).
     """
     t0 = time.perf_counter()
     for flag, v, lo in (("--episodes", episodes, 1), ("--envs", envs, 1),
@@ -353,7 +363,7 @@ def evaluate(policy: Any, scenario: Any = None, episodes: int = 100, *,
     else:
         base_kwargs = None
     source = resolve_scenario(scenario, n_robots, jitter, base_kwargs)
-    cfg = _env_config(tc, int(max_steps), env_config)
+    cfg = _env_config(tc, int(max_steps), env_config, goal_input)
     envs = min(int(envs), int(episodes))
     pool = [envsim.SwarmEnv(source, cfg, seed=seed + k) for k in range(envs)]
     try:
@@ -527,7 +537,8 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
         "agent_steps": steps,
         "agent_steps_per_s": steps / wall_s if wall_s > 0 else 0.0,
         "settings": {"seed": seed, "max_steps": cfg.max_steps, "deterministic": deterministic,
-                     "envs": envs, "collision_ends": cfg.collision_ends, "dt_s": cfg.dt_s},
+                     "envs": envs, "collision_ends": cfg.collision_ends, "dt_s": cfg.dt_s,
+                     "goal_input": cfg.goal_input},
         "env": {"camera": asdict(cfg.camera), "reward": asdict(cfg.reward)},
     }
     if mix:
@@ -633,6 +644,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-dir", metavar="DIR", default=None,
                    help="write trajectories.png (4 episodes) and episode_000.gif there (with "
                         "--suite, in DIR/<scene label>/)")
+    p.add_argument("--goal-input", choices=C.GOAL_INPUTS, default=None,
+                   help="what the policy's goal observation points at: its goal, or the next "
+                        "waypoint of the shortest path round the static walls and obstacles "
+                        "(a global planner); default: what the checkpoint trained with")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     return p
 
@@ -696,7 +711,7 @@ def main(argv: list[str] | None = None) -> int:
                 episodes=args.episodes, max_steps=args.max_steps, envs=args.envs,
                 deterministic=args.deterministic, plot_dir=args.plot_dir,
                 scenes=args.scenes.split(",") if args.scenes else None,
-                progress=progress if bar is not None else None)
+                progress=progress if bar is not None else None, goal_input=args.goal_input)
         else:
             report = evaluate(
                 args.policy, args.scenario, 100 if args.episodes is None else args.episodes,
@@ -704,7 +719,7 @@ def main(argv: list[str] | None = None) -> int:
                 max_steps=1000 if args.max_steps is None else args.max_steps,
                 seed=0 if args.seed is None else args.seed, deterministic=args.deterministic,
                 envs=args.envs, plot_dir=args.plot_dir,
-                progress=progress if bar is not None else None)
+                progress=progress if bar is not None else None, goal_input=args.goal_input)
     except (EvaluationError, envsim.ScenarioError, ckpt.CheckpointError, C.ConfigError) as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 2

@@ -91,7 +91,9 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
         "meaning": {
             "depth_m": "float32 metres along the optical axis, oldest frame first, newest last",
             "velocity": "float32 previous [linear m/s, angular rad/s]",
-            "goal": "float32 [distance m, bearing rad] from the robot centre, robot frame",
+            "goal": "float32 [distance m, bearing rad] from the robot centre, robot frame, "
+                    "to the goal or (control.goal_input = waypoint) to the next waypoint of a "
+                    "global planner's path round the mapped walls and obstacles",
             "action": "the Gaussian's mean [linear m/s, angular rad/s] (deterministic action)",
             "log_std": "the Gaussian's log standard deviation per action dimension"},
         "depth": {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg,
@@ -108,7 +110,8 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
         "action": {"low": [EC.LINEAR_VEL_MIN, -EC.ANGULAR_VEL_MAX],
                    "high": [EC.LINEAR_VEL_MAX, EC.ANGULAR_VEL_MAX],
                    "names": ["linear_m_s", "angular_rad_s"]},
-        "control": {"dt_s": env.dt_s, "goal_radius_m": env.reward.goal_radius_m},
+        "control": {"dt_s": env.dt_s, "goal_radius_m": env.reward.goal_radius_m,
+                    "goal_input": env.goal_input},
         "camera_mount": {"height_m": EC.CAMERA_HEIGHT_M, "forward_m": EC.CAMERA_FORWARD_M},
         "policy": {"encoder": net.encoder, "frame_features": net.frame_features,
                    "learn_std": net.learn_std},

@@ -119,10 +119,10 @@ class RuntimeController:
         self._cams.render_mm(env.data, out=self._frames, which=alive)
         if self._noise is not None:
             self._noise.corrupt(self._frames, alive)
-        poses = env.poses()
+        poses, targets = env.poses(), env.targets()  # targets: goals, or a planner's waypoints
         actions = np.zeros((env.n_agents, 2), dtype=np.float32)
         for i in np.flatnonzero(alive):
-            cmd = self.policies[i].act(self._frames[i], None, env.goals[i], pose=poses[i],
+            cmd = self.policies[i].act(self._frames[i], None, targets[i], pose=poses[i],
                                        stamp_s=self._t, now_s=self._t)
             actions[i] = cmd
         self._t += env.dt

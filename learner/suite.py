@@ -226,7 +226,8 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
               max_steps: int | None = None, envs: int = 1, deterministic: bool = True,
               env_config: envsim.EnvConfig | None = None, scenes: list[str] | None = None,
               plot_dir: str | Path | None = None, details: bool = True,
-              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[int, int], None] | None = None,
+              goal_input: str | None = None) -> dict[str, Any]:
     """Score ``policy`` on every scene of ``suite``; returns the suite report.
 
     Args:
@@ -246,6 +247,7 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         details: keep each scene report's ``per_episode`` / ``per_robot`` lists (a periodic
             validation during training can drop them).
         progress: ``progress(done, total)`` over the episodes of all scenes.
+        goal_input: override the policy's goal input (``"goal"`` | ``"waypoint"``).
 
     Returns:
         ``{"suite", "suite_file", "split", "seed", "policy", ..., "scenes": {label: report},
@@ -288,7 +290,7 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
                      seed=int(seed), deterministic=deterministic, envs=envs,
                      env_config=env_config,
                      plot_dir=Path(plot_dir) / sc.label if plot_dir is not None else None,
-                     progress=step)
+                     progress=step, goal_input=goal_input)
         done += n
         if not details:
             for k in ("per_episode", "per_robot", "env"):

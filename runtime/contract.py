@@ -19,7 +19,7 @@ The contract (``docs/contracts.md`` has an example)::
     scaling: depth_divisor_m, velocity_divisor [2], goal_scale_m, goal_bearing ("sin, cos")
              (applied inside the graph: feed raw metres and radians)
     action:  low [2], high [2], names
-    control: dt_s, goal_radius_m
+    control: dt_s, goal_radius_m, goal_input ("goal" | "waypoint"; absent = "goal")
     policy:  encoder ("stacked" | "per_frame"), frame_features, learn_std
     source:  checkpoint, update, agent_steps, sha256
     camera_mount: height_m, forward_m
@@ -41,6 +41,7 @@ KEY_FORMAT = "depthswarm.format"
 KEY_CONTRACT = "depthswarm.contract"
 KEY_CONFIG = "depthswarm.config_toml"
 INPUT_NAMES = ("depth_m", "velocity", "goal")
+GOAL_INPUTS = ("goal", "waypoint")
 OUTPUT_NAMES = ("action", "log_std")
 ENCODERS = ("stacked", "per_frame")
 
@@ -67,6 +68,9 @@ class Contract:
     render_scale: int = 1
     source_checkpoint: str = ""
     source_update: int | None = None
+    goal_input: str = "goal"
+    """What to pass as ``goal``: the goal itself, or (``"waypoint"``) the next waypoint of a
+    global planner's path round the mapped walls and obstacles, as the policy trained."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -154,6 +158,11 @@ class Contract:
                                     f"{['batch', *shape[1:]]}")
         src = raw.get("source", {}) if isinstance(raw.get("source"), dict) else {}
         update = src.get("update")
+        control = raw.get("control", {}) if isinstance(raw.get("control"), dict) else {}
+        goal_input = control.get("goal_input", "goal")  # absent before the option existed
+        if goal_input not in GOAL_INPUTS:
+            raise ContractError(f"{source}: contract control.goal_input={goal_input!r}; "
+                                f"allowed: {' | '.join(GOAL_INPUTS)}")
         return cls(
             width=width, height=height, hfov_deg=hfov, min_range_m=lo_m, max_range_m=hi_m,
             history=history, action_low=(float(low[0]), float(low[1])),
@@ -162,4 +171,5 @@ class Contract:
             goal_radius_m=float(get("control.goal_radius_m", num, 0.0, 100.0)),
             encoder=encoder, render_scale=get("depth.render_scale", int, 1, 64),
             source_checkpoint=str(src.get("checkpoint", "")),
-            source_update=update if isinstance(update, int) else None, raw=raw)
+            source_update=update if isinstance(update, int) else None,
+            goal_input=goal_input, raw=raw)

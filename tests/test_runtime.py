@@ -127,6 +127,15 @@ def test_exported_metadata_round_trip(square_onnx, square_pt):
     assert c.action_low == (0.0, -math.pi / 2) and c.action_high == (1.0, math.pi / 2)
     assert c.encoder == "stacked" and c.source_update == square_pt.update == 90
     assert c.goal_radius_m == 0.1 and c.dt_s == 0.1
+    assert c.goal_input == raw["control"]["goal_input"] == "goal"
+    # what to feed as the goal: a planner's waypoint for such a policy; absent = the goal
+    for value, want in (("waypoint", "waypoint"), (None, "goal")):
+        control = {k: v for k, v in raw["control"].items() if k != "goal_input"}
+        if value is not None:
+            control["goal_input"] = value
+        assert runtime.Contract.from_dict({**raw, "control": control}).goal_input == want
+    with pytest.raises(runtime.ContractError, match=r"control.goal_input='nope'; allowed: goal"):
+        runtime.Contract.from_dict({**raw, "control": {**raw["control"], "goal_input": "nope"}})
     assert raw["scaling"] == {"depth_divisor_m": 4.5, "velocity_divisor": [1.0, math.pi / 2],
                               "goal_scale_m": 10.0, "goal_bearing": "sin, cos",
                               "inside_graph": True}
