@@ -58,8 +58,12 @@ def test_training_logs_validation_and_keeps_best_pt(tmp_path):
     rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in rows if "eval/score" in r]
     assert evals, "no validation result was logged"
+    last = rows[-1]["update"]
     for r in evals:
-        assert r["eval/update"] % 2 == 0 and r["eval/update"] <= r["update"]
+        # every eval_every updates, and the run's last update (always validated), whichever
+        # update the agent-step budget ends on
+        assert r["eval/update"] % 2 == 0 or r["eval/update"] == last
+        assert r["eval/update"] <= r["update"]
         assert 0.0 <= r["eval/success_rate"] <= 1.0
         assert {"eval/swap/success_rate", "eval/circle3/success_rate"} <= set(r)
     best_state, _ = ckpt.load_path(run_dir / "checkpoints" / BEST)
