@@ -215,15 +215,33 @@ class Roadmap:
         start point, as a robot or a goal), an obstacle whose grown polygon holds the start is
         tested grown less (half, then not at all, then skipped), so a robot squeezed against
         an obstacle still sees its way out."""
+        if from_a:
+            return self.visible_from(a[:1], b[None])[0]
         ok = np.ones(len(a), dtype=bool)
         for k in range(len(self.obstacles)):
-            for inflate in ((self.check, self.check / 2, 0.0) if from_a else (self.check,)):
-                hp = self._hp(k, inflate)
-                if from_a and _inside(a[:1], *hp)[0]:
-                    continue
-                ok &= ~_blocked(a, b, *hp)
-                break
+            ok &= ~_blocked(a, b, *self._hp(k, self.check))
         return ok
+
+    def visible_from(self, p: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """:meth:`visible` with ``from_a`` for many starts: (m, k) whether segment
+        ``p[i] -> ends[i, j]`` misses every obstacle, each start choosing its own inflation
+        per obstacle."""
+        m, k = ends.shape[:2]
+        a = np.repeat(p, k, axis=0)
+        b = ends.reshape(-1, 2)
+        ok = np.ones(m * k, dtype=bool)
+        for o in range(len(self.obstacles)):
+            todo = np.ones(m, dtype=bool)  # starts whose inflation level is not chosen yet
+            for inflate in (self.check, self.check / 2, 0.0):
+                hp = self._hp(o, inflate)
+                use = todo & ~_inside(p, *hp)
+                todo &= ~use
+                if use.any():
+                    rows = np.repeat(use, k)
+                    ok[rows] &= ~_blocked(a[rows], b[rows], *hp)
+                if not todo.any():
+                    break
+        return ok.reshape(m, k)
 
     def cost_to(self, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Shortest path length from every node to ``goal`` (inf where none), and the length
@@ -252,20 +270,36 @@ class Roadmap:
              prev: int) -> tuple[int, float]:
         """:meth:`waypoint` and the length of the shortest path from ``p`` to ``goal`` round
         the obstacles (the straight distance where the goal is in sight or no path is known)."""
-        direct = float(np.hypot(*(goal - p)))
-        if not len(self.nodes) or self.visible(p[None], goal[None], from_a=True)[0]:
-            return -1, direct
-        seen = self.visible(np.repeat(p[None], len(self.nodes), 0), self.nodes, from_a=True)
-        gap = np.hypot(*(self.nodes - p).T)
-        total = np.where(seen, gap + cost, np.inf)
-        best = float(total.min())
-        if not np.isfinite(best):
-            return -1, direct
-        if 0 <= prev < len(total) and total[prev] <= best + 0.3 and gap[prev] > 0.5:
-            return prev, best
+        k, length = self.plan_many(p[None], goal[None], np.asarray(cost)[None],
+                                   np.array([prev]))
+        return int(k[0]), float(length[0])
+
+    def plan_many(self, p: np.ndarray, goals: np.ndarray, cost: np.ndarray,
+                  prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`plan` for m starts at once: ``p``, ``goals`` (m, 2), each goal's node costs
+        (m, K, from :meth:`cost_to`) and last choices ``prev`` (m,); returns the nodes to aim
+        at (m,; -1 = the goal) and the path lengths (m,)."""
+        direct = np.hypot(*(goals - p).T)
+        m, n_nodes = len(p), len(self.nodes)
+        if not n_nodes:
+            return np.full(m, -1, dtype=np.int64), direct
+        ends = np.concatenate([goals[:, None], np.broadcast_to(self.nodes, (m, *self.nodes.shape))],
+                              axis=1)  # (m, 1 + K, 2): the goal, then every node
+        seen = self.visible_from(p, ends)
+        gap = np.hypot(*(self.nodes[None] - p[:, None]).transpose(2, 0, 1))  # (m, K)
+        total = np.where(seen[:, 1:], gap + cost, np.inf)
+        best = total.min(axis=1)
+        rows = np.arange(m)
+        prev = np.asarray(prev, dtype=np.int64)
+        pk = np.clip(prev, 0, n_nodes - 1)
+        keep = ((prev >= 0) & (prev < n_nodes) & (total[rows, pk] <= best + 0.3)
+                & (gap[rows, pk] > 0.5))
         # Among (nearly) equal ways, take the node farthest along: at a corner, the next one.
-        near = np.flatnonzero(total <= best + 1e-3)
-        return int(near[np.argmax(gap[near])]), best
+        near = total <= best[:, None] + 1e-3
+        far = np.argmax(np.where(near, gap, -np.inf), axis=1)
+        k = np.where(keep, prev, far)
+        k = np.where(seen[:, 0] | ~np.isfinite(best), -1, k)
+        return k, np.where(k >= 0, best, direct)
 
 
 class Route:
@@ -293,52 +327,12 @@ class Route:
         xy = np.asarray(xy, dtype=np.float64)
         target = self.goals.copy()
         length = np.hypot(*(self.goals - xy).T)
-        rm = self.roadmap
         idx = np.flatnonzero(which)
-        if not len(idx) or not len(rm.nodes):
-            return target, length
-        p, g = xy[idx], self.goals[idx]
-        ends = np.concatenate([g[:, None], np.broadcast_to(rm.nodes, (len(idx), *rm.nodes.shape))],
-                              axis=1)  # (m, 1 + K, 2): the goal, then every node
-        seen = self._visible_from(p, ends)
-        gap = np.hypot(*(rm.nodes[None] - p[:, None]).transpose(2, 0, 1))  # (m, K)
-        cost = np.stack([self._cost[i] for i in idx])
-        total = np.where(seen[:, 1:], gap + cost, np.inf)
-        best = total.min(axis=1)
-        rows = np.arange(len(idx))
-        prev = self._prev[idx]
-        pk = np.clip(prev, 0, None)
-        keep = (prev >= 0) & (total[rows, pk] <= best + 0.3) & (gap[rows, pk] > 0.5)
-        # among (nearly) equal ways, the node farthest along: at a corner, the next one
-        near = total <= best[:, None] + 1e-3
-        far = np.argmax(np.where(near, gap, -np.inf), axis=1)
-        k = np.where(keep, prev, far)
-        direct = seen[:, 0] | ~np.isfinite(best)
-        k = np.where(direct, -1, k)
-        self._prev[idx] = k
-        via = k >= 0
-        target[idx[via]] = rm.nodes[k[via]]
-        length[idx[via]] = best[via]
+        if len(idx):
+            cost = np.stack([self._cost[i] for i in idx])
+            k, length[idx] = self.roadmap.plan_many(xy[idx], self.goals[idx], cost,
+                                                    self._prev[idx])
+            self._prev[idx] = k
+            via = k >= 0
+            target[idx[via]] = self.roadmap.nodes[k[via]]
         return target, length
-
-    def _visible_from(self, p: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """``Roadmap.visible(..., from_a=True)`` for many starts: (m, k) whether segment
-        ``p[i] -> ends[i, j]`` misses every obstacle (one a start stands in is tested grown
-        less, then not at all)."""
-        rm = self.roadmap
-        m, k = ends.shape[:2]
-        a = np.repeat(p, k, axis=0)
-        b = ends.reshape(-1, 2)
-        ok = np.ones(m * k, dtype=bool)
-        for o in range(len(rm.obstacles)):
-            todo = np.ones(m, dtype=bool)  # starts whose inflation level is not chosen yet
-            for inflate in (rm.check, rm.check / 2, 0.0):
-                hp = rm._hp(o, inflate)
-                use = todo & ~_inside(p, *hp)
-                todo &= ~use
-                if use.any():
-                    rows = np.repeat(use, k)
-                    ok[rows] &= ~_blocked(a[rows], b[rows], *hp)
-                if not todo.any():
-                    break
-        return ok.reshape(m, k)
