@@ -339,9 +339,12 @@ def default() -> TrainConfig:
       the jittered square, drawn anew every episode. Trained on the square alone the policy
       learned a passing convention for that scene and drove into the first pillar elsewhere;
       Section 4 of the paper asks for random scenarios for the same reason. From 2.5M to
-      the end (6M, ~2.5 h on 2 cores) the ``careful`` stage: the same scenes weighted toward
-      dense circles and doors, collisions -25 instead of -15 and a near-miss (proximity)
-      penalty; release 3, trained without it, failed mostly by collisions (31 % -> 16 %).
+      6M the ``careful`` stage: the same scenes weighted toward dense circles and doors,
+      collisions -25 instead of -15 and a near-miss (proximity) penalty below 0.4 m; release
+      3, trained without it, failed mostly by collisions (31 % -> 16 %). From 6M to the end
+      (8.5M, ~2.7 h on 2 cores) the ``cautious`` stage: collisions -30 and the near-miss
+      penalty from 0.6 m at weight 0.5, because release 5 (which ended at 6M) still lost
+      15-23 % of robots on circles of 10-16 to collisions, never to timeouts.
     - a 120-degree camera at 120 x 40 px (``DEFAULT_CAMERA``; the paper's is 60 degrees at
       80 x 64, kept by ``paper``): with 60 degrees, 89 % of robot-robot collisions on a
       16-robot circle had neither robot in the other's view, and ORCA told only what a
@@ -369,7 +372,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7),
                        camera={**DEFAULT_CAMERA, **DEFAULT_SENSOR}),
-        run=RunConfig(total_steps=6_000_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=8_500_000, eval_every=40, eval_episodes=4),
     )
 
 

@@ -49,7 +49,8 @@ def test_default_preset_differs_where_documented():
     assert d.ppo.anneal_lr and d.ppo.target_kl is not None
     env_cfg, cur = C.build_env(d.env)
     assert isinstance(cur, envsim.Curriculum)
-    assert [s.source.name for s in cur.stages] == ["starter", "generalist", "generalist_crowds"]
+    assert [s.source.name for s in cur.stages] == ["starter", "generalist", "generalist_crowds",
+                                                   "generalist_crowds"]
     assert env_cfg.camera.noise_scale > 0 and env_cfg.camera.dropout > 0
     paper_cfg, _ = C.build_env(C.paper().env)
     assert paper_cfg.camera.noise_scale == 0 and paper_cfg.camera.dropout == 0

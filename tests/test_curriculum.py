@@ -10,6 +10,7 @@ import pytest
 import envsim
 from actors import RolloutWorker
 from envsim.mix import Curriculum, Stage, load_curriculum
+from learner import config as C
 from tests.test_main_smoke import cli
 
 
@@ -99,11 +100,15 @@ def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
             load_curriculum(p)
 
 
-def test_the_default_curriculum_ends_in_a_careful_stage():
+def test_the_default_curriculum_ends_in_ever_more_careful_stages():
     cur = envsim.build_source("curriculum")
-    assert [st.label for st in cur.stages] == ["starter", "generalist", "careful"]
-    last = cur.stages[-1].reward_config(envsim.RewardConfig())
-    assert last.uses_proximity and last.collision_reward < envsim.RewardConfig().collision_reward
+    assert [st.label for st in cur.stages] == ["starter", "generalist", "careful", "cautious"]
+    base = envsim.RewardConfig()
+    careful, cautious = (st.reward_config(base) for st in cur.stages[2:])
+    assert careful.uses_proximity and careful.collision_reward < base.collision_reward
+    assert cautious.collision_reward < careful.collision_reward
+    assert cautious.proximity_radius_m > careful.proximity_radius_m
+    assert cur.stages[2].until_agent_steps < C.default().run.total_steps
     assert cur.max_robots == 20
 
 
