@@ -198,6 +198,37 @@ def check_resume(cfg: C.TrainConfig, env_cfg: Any, state: dict[str, Any]) -> Non
     except (ValueError, RuntimeError, KeyError, TypeError, AttributeError) as e:
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise C.ConfigError(f"--resume: the checkpoint does not fit this run ({first})") from None
+    note = lr_schedule_change(saved, cfg, state)
+    if note:
+        print(f"[resume] {note}", file=sys.stderr)
+
+
+def lr_schedule_change(saved: C.TrainConfig, cfg: C.TrainConfig,
+                       state: dict[str, Any]) -> str | None:
+    """What a resume does to the annealed learning rate, or None where it keeps it.
+
+    The schedule runs over ``run.total_steps``; raising the budget on ``--resume`` (or
+    changing ``ppo.lr`` / ``ppo.lr_final_frac``) makes the rate jump at the resume instead of
+    annealing smoothly, which a from-scratch run of the new config would not do."""
+    from learner.ppo import linear_lr
+
+    p, q = saved.ppo, cfg.ppo
+    same = (saved.run.total_steps, p.lr, p.lr_final_frac, p.anneal_lr) == \
+        (cfg.run.total_steps, q.lr, q.lr_final_frac, q.anneal_lr)
+    learner = state.get("learner")
+    steps = learner.get("agent_steps") if isinstance(learner, dict) else None
+    if same or not (p.anneal_lr or q.anneal_lr) or not isinstance(steps, int):
+        return None
+
+    def rate(c: C.TrainConfig) -> float:
+        if not c.ppo.anneal_lr:
+            return c.ppo.lr
+        return linear_lr(c.ppo.lr, steps, c.run.total_steps, c.ppo.lr_final_frac)
+
+    return (f"the learning rate steps from {rate(saved):.3g} to {rate(cfg):.3g} at "
+            f"{steps} agent-steps (run.total_steps {saved.run.total_steps} -> "
+            f"{cfg.run.total_steps}, ppo.lr {p.lr:g} -> {q.lr:g}, anneal_lr {p.anneal_lr} -> "
+            f"{q.anneal_lr}); a fresh run of this config would anneal smoothly")
 
 
 def _start_ray(cfg: C.TrainConfig) -> Any:

@@ -89,3 +89,28 @@ def test_the_run_still_resumes_after_refusals(run_dir, capsys):
     assert state["learner"]["agent_steps"] >= 32
     assert all(torch.isfinite(v).all() for v in state["learner"]["net"].values()
                if v.is_floating_point())
+
+
+def test_resume_says_when_the_learning_rate_schedule_jumps(run_dir, capsys):
+    """Raising run.total_steps on --resume under anneal_lr makes the rate step up at the
+    resume; the resume says so with both rates, and says nothing when the budget is kept."""
+    from learner.main import lr_schedule_change
+
+    saved = C.load(run_dir / "config.toml")
+    state, _, _ = ckpt.load_latest(run_dir / "checkpoints")
+    steps, budget = state["learner"]["agent_steps"], saved.run.total_steps
+    assert steps == budget > 0                              # the fixture's run has ended
+    annealed = C.apply(saved, {"ppo": {"anneal_lr": True, "lr_final_frac": 0.1}})
+    longer = C.apply(annealed, {"run": {"total_steps": 4 * budget}})
+    assert lr_schedule_change(annealed, annealed, state) is None
+    assert lr_schedule_change(saved, saved, state) is None      # no annealing: nothing to say
+    note = lr_schedule_change(annealed, longer, state)
+    # at the end of its budget the rate is at its floor (0.1 lr); under 4x the budget a
+    # quarter is trained, so it is at 0.1 + 0.9 * 0.75 of lr
+    lr = saved.ppo.lr
+    assert f"from {0.1 * lr:.3g} to {(0.1 + 0.9 * 0.75) * lr:.3g}" in note
+    assert f"at {steps} agent-steps" in note and f"{budget} -> {4 * budget}" in note
+    # through the CLI: the resume prints it and trains on
+    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps",
+                 str(budget + 16), "--set", "ppo.anneal_lr=true"]) == 0
+    assert "[resume] the learning rate steps from" in capsys.readouterr().err
