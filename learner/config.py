@@ -342,7 +342,7 @@ def default() -> TrainConfig:
       6M the ``careful`` stage: the same scenes weighted toward dense circles and doors,
       collisions -25 instead of -15 and a near-miss (proximity) penalty below 0.4 m; release
       3, trained without it, failed mostly by collisions (31 % -> 16 %). From 6M to the end
-      (8.5M, ~2.7 h on 2 cores) the ``cautious`` stage: collisions -30 and the near-miss
+      (8.5M, ~2.8 h on 2 cores) the ``cautious`` stage: collisions -30 and the near-miss
       penalty from 0.6 m at weight 0.5, because release 5 (which ended at 6M) still lost
       15-23 % of robots on circles of 10-16 to collisions, never to timeouts.
     - a 120-degree camera at 120 x 40 px (``DEFAULT_CAMERA``; the paper's is 60 degrees at

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import math
 import os
 import signal
 import sys
@@ -198,37 +199,45 @@ def check_resume(cfg: C.TrainConfig, env_cfg: Any, state: dict[str, Any]) -> Non
     except (ValueError, RuntimeError, KeyError, TypeError, AttributeError) as e:
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise C.ConfigError(f"--resume: the checkpoint does not fit this run ({first})") from None
-    note = lr_schedule_change(saved, cfg, state)
+    try:
+        trained_under = C.loads(state["config_toml"])
+    except C.ConfigError:
+        trained_under = saved
+    note = lr_schedule_change(trained_under, cfg, state)
     if note:
         print(f"[resume] {note}", file=sys.stderr)
 
 
 def lr_schedule_change(saved: C.TrainConfig, cfg: C.TrainConfig,
                        state: dict[str, Any]) -> str | None:
-    """What a resume does to the annealed learning rate, or None where it keeps it.
+    """What a resume does to the learning rate, or None where it keeps it.
 
-    The schedule runs over ``run.total_steps``; raising the budget on ``--resume`` (or
-    changing ``ppo.lr`` / ``ppo.lr_final_frac``) makes the rate jump at the resume instead of
-    annealing smoothly, which a from-scratch run of the new config would not do."""
+    ``saved`` is the config the checkpoint was trained under. Under ``ppo.anneal_lr`` the rate
+    is a function of ``run.total_steps``, so a longer budget on ``--resume`` (or a changed
+    ``ppo.lr``, ``ppo.lr_final_frac`` or ``ppo.anneal_lr``) makes it step at the resume where
+    a from-scratch run of the new config would have followed its own schedule throughout."""
     from learner.ppo import linear_lr
 
-    p, q = saved.ppo, cfg.ppo
-    same = (saved.run.total_steps, p.lr, p.lr_final_frac, p.anneal_lr) == \
-        (cfg.run.total_steps, q.lr, q.lr_final_frac, q.anneal_lr)
     learner = state.get("learner")
     steps = learner.get("agent_steps") if isinstance(learner, dict) else None
-    if same or not (p.anneal_lr or q.anneal_lr) or not isinstance(steps, int):
+    if not isinstance(steps, int):
         return None
 
     def rate(c: C.TrainConfig) -> float:
-        if not c.ppo.anneal_lr:
-            return c.ppo.lr
-        return linear_lr(c.ppo.lr, steps, c.run.total_steps, c.ppo.lr_final_frac)
+        p = c.ppo
+        return linear_lr(p.lr, steps, c.run.total_steps, p.lr_final_frac) if p.anneal_lr \
+            else p.lr
 
-    return (f"the learning rate steps from {rate(saved):.3g} to {rate(cfg):.3g} at "
-            f"{steps} agent-steps (run.total_steps {saved.run.total_steps} -> "
-            f"{cfg.run.total_steps}, ppo.lr {p.lr:g} -> {q.lr:g}, anneal_lr {p.anneal_lr} -> "
-            f"{q.anneal_lr}); a fresh run of this config would anneal smoothly")
+    was, now = rate(saved), rate(cfg)
+    if math.isclose(was, now, rel_tol=1e-6):
+        return None
+    keys = [("run", "total_steps"), ("ppo", "lr"), ("ppo", "lr_final_frac"), ("ppo", "anneal_lr")]
+    changed = [f"{sec}.{key} {getattr(getattr(saved, sec), key)} -> "
+               f"{getattr(getattr(cfg, sec), key)}" for sec, key in keys
+               if getattr(getattr(saved, sec), key) != getattr(getattr(cfg, sec), key)]
+    return (f"the learning rate steps from {was:.3g} to {now:.3g} at {steps} agent-steps "
+            f"({', '.join(changed)}); a run of this config from scratch would not have "
+            "this step")
 
 
 def _start_ray(cfg: C.TrainConfig) -> Any:

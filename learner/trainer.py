@@ -248,9 +248,11 @@ class Trainer:
     def _update(self, buffer: list[TrajectoryBatch]) -> None:
         c = self.counters
         p = self.cfg.ppo
-        if p.anneal_lr:
-            self.learner.set_lr(ppo.linear_lr(p.lr, self.learner.agent_steps,
-                                              self.cfg.run.total_steps, p.lr_final_frac))
+        # the config's rate every update, also without annealing: a resumed optimizer's
+        # state would otherwise keep the checkpoint's rate over a changed ppo.lr
+        self.learner.set_lr(ppo.linear_lr(p.lr, self.learner.agent_steps,
+                                          self.cfg.run.total_steps, p.lr_final_frac)
+                            if p.anneal_lr else p.lr)
         t0 = time.perf_counter()
         m = self.learner.train(buffer)
         self._times["update_s"] += time.perf_counter() - t0

@@ -91,26 +91,40 @@ def test_the_run_still_resumes_after_refusals(run_dir, capsys):
                if v.is_floating_point())
 
 
-def test_resume_says_when_the_learning_rate_schedule_jumps(run_dir, capsys):
-    """Raising run.total_steps on --resume under anneal_lr makes the rate step up at the
-    resume; the resume says so with both rates, and says nothing when the budget is kept."""
+def test_resume_says_when_the_learning_rate_steps_and_the_rate_follows_the_config(
+        tmp_path, capsys):
+    """A longer run.total_steps on --resume under anneal_lr makes the rate step up at the
+    resume; the resume says so with both rates and what changed, says nothing where the rate
+    stays, and the optimizer then runs at the new config's rate."""
     from learner.main import lr_schedule_change
 
-    saved = C.load(run_dir / "config.toml")
+    run_dir = tmp_path / "run"
+    args = [*ARGS, "--run-dir", str(run_dir), "--set", "ppo.anneal_lr=true",
+            "--set", "ppo.lr_final_frac=0.1"]
+    assert main([*args, "--total-steps", "16"]) == 0
     state, _, _ = ckpt.load_latest(run_dir / "checkpoints")
-    steps, budget = state["learner"]["agent_steps"], saved.run.total_steps
-    assert steps == budget > 0                              # the fixture's run has ended
-    annealed = C.apply(saved, {"ppo": {"anneal_lr": True, "lr_final_frac": 0.1}})
-    longer = C.apply(annealed, {"run": {"total_steps": 4 * budget}})
-    assert lr_schedule_change(annealed, annealed, state) is None
-    assert lr_schedule_change(saved, saved, state) is None      # no annealing: nothing to say
-    note = lr_schedule_change(annealed, longer, state)
-    # at the end of its budget the rate is at its floor (0.1 lr); under 4x the budget a
-    # quarter is trained, so it is at 0.1 + 0.9 * 0.75 of lr
-    lr = saved.ppo.lr
-    assert f"from {0.1 * lr:.3g} to {(0.1 + 0.9 * 0.75) * lr:.3g}" in note
-    assert f"at {steps} agent-steps" in note and f"{budget} -> {4 * budget}" in note
-    # through the CLI: the resume prints it and trains on
-    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps",
-                 str(budget + 16), "--set", "ppo.anneal_lr=true"]) == 0
-    assert "[resume] the learning rate steps from" in capsys.readouterr().err
+    run = C.loads(state["config_toml"])
+    assert state["learner"]["agent_steps"] == run.run.total_steps == 16
+    lr = run.ppo.lr
+    longer = C.apply(run, {"run": {"total_steps": 64}})
+    note = lr_schedule_change(run, longer, state)
+    # at the end of its budget the rate is at its floor (0.1 lr); with 64 a quarter is
+    # trained, so it is at 0.1 + 0.9 * 0.75 of lr
+    assert f"from {0.1 * lr:.3g} to {(0.1 + 0.9 * 0.75) * lr:.3g} at 16 agent-steps" in note
+    assert "run.total_steps 16 -> 64" in note and "ppo.lr " not in note
+    # nothing to say: the same config; past the end of both budgets; no annealing either way
+    assert lr_schedule_change(run, run, state) is None
+    past = C.apply(run, {"run": {"total_steps": 8}})
+    assert lr_schedule_change(run, past, state) is None
+    flat = C.apply(run, {"ppo": {"anneal_lr": False}})
+    assert lr_schedule_change(flat, C.apply(flat, {"run": {"total_steps": 64}}), state) is None
+    # annealing switched off: the rate goes to ppo.lr
+    assert f"to {lr:.3g}" in lr_schedule_change(run, flat, state)
+    # through the CLI: the resume prints it, and the resumed optimizer runs at the new rate
+    assert main([*args, "--resume", "--total-steps", "32", "--set", "ppo.anneal_lr=false",
+                 "--set", "ppo.lr=0.0001"]) == 0
+    err = capsys.readouterr().err
+    assert "[resume] the learning rate steps from" in err and "to 0.0001 " in err
+    state, _, _ = ckpt.load_latest(run_dir / "checkpoints")
+    assert state["learner"]["agent_steps"] == 32
+    assert all(g["lr"] == 1e-4 for g in state["learner"]["optimizer"]["param_groups"])
