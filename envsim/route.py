@@ -201,8 +201,12 @@ class Roadmap:
                 gates.append((qa, qb))
         return gates
 
+    def fits(self, obstacles, arena_side_m: float) -> bool:
+        """Whether this roadmap was built for these obstacles in this arena."""
+        return tuple(obstacles) == self.obstacles and float(arena_side_m) == self.arena_side_m
+
     def matches(self, spec) -> bool:
-        return spec.obstacles == self.obstacles and spec.arena_side_m == self.arena_side_m
+        return self.fits(spec.obstacles, spec.arena_side_m)
 
     def _hp(self, k: int, inflate: float) -> tuple[np.ndarray, np.ndarray]:
         key = (k, round(inflate, 9))
@@ -311,13 +315,14 @@ class Route:
     def __init__(self, obstacles, arena_side_m: float, goals: np.ndarray,
                  margin_m: float = ROUTE_MARGIN_M, roadmap: Roadmap | None = None):
         r = C.ROBOT_RADIUS_M + margin_m
-        if roadmap is None or tuple(obstacles) != roadmap.obstacles \
-                or float(arena_side_m) != roadmap.arena_side_m:
+        if roadmap is None or not roadmap.fits(obstacles, arena_side_m):
             roadmap = Roadmap(obstacles, arena_side_m, node_clearance_m=r + 0.15,
                               check_clearance_m=r + 0.03)
         self.roadmap = roadmap
         self.goals = np.asarray(goals, dtype=np.float64).copy()
-        self._cost = [roadmap.cost_to(g)[0] for g in self.goals]
+        # (n, K): each goal's path length from every roadmap node
+        self._cost = np.array([roadmap.cost_to(g)[0] for g in self.goals]).reshape(
+            len(self.goals), len(roadmap.nodes))
         self._prev = np.full(len(self.goals), -1, dtype=np.int64)
 
     def plan(self, xy: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -329,8 +334,7 @@ class Route:
         length = np.hypot(*(self.goals - xy).T)
         idx = np.flatnonzero(which)
         if len(idx):
-            cost = np.stack([self._cost[i] for i in idx])
-            k, length[idx] = self.roadmap.plan_many(xy[idx], self.goals[idx], cost,
+            k, length[idx] = self.roadmap.plan_many(xy[idx], self.goals[idx], self._cost[idx],
                                                     self._prev[idx])
             self._prev[idx] = k
             via = k >= 0

@@ -42,17 +42,13 @@ import numpy as np
 
 from envsim import SwarmEnv
 from envsim import constants as C
-from envsim.route import (  # noqa: F401  (re-exported: learner.orca.Roadmap etc.)
+from envsim.route import (
     Roadmap,
     _arena_walls,
-    _blocked,
     _crossing,
     _gate_frame,
-    _halfplanes,
-    _inside,
     closest_points,
     obstacle_polygon,
-    shape_gap,
 )
 
 try:  # the reference RVO2 library; optional, the numpy ORCA below is the fallback
