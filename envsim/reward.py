@@ -2,7 +2,11 @@
 
 - goal (Eq. 2): ``goal_reward`` on the step a robot comes within ``goal_radius_m`` of its goal,
   otherwise ``progress_weight`` times the distance gained toward the goal in this step (metres;
-  negative when moving away).
+  negative when moving away). ``progress_distance`` says which distance: the straight line
+  (the paper) or the shortest path round the scene's walls and obstacles (``"route"``, the
+  geodesic distance of Habitat's PointNav reward), which pays for the detour to a door that
+  the straight distance punishes. Either way it is a potential difference, so an episode's
+  progress sums to the distance at the start minus the distance at the end.
 - collision (Eq. 3): ``collision_reward`` on the step a robot touches another robot, a wall or
   an obstacle.
 - rotation (Eq. 4): ``-rotation_weight * |omega|`` (rad/s), applied only when
@@ -25,6 +29,8 @@ from envsim import constants as C
 
 TERMS = ("goal", "collision", "rotation", "proximity")
 
+PROGRESS_DISTANCES = ("auto", "straight", "route")
+
 
 MAX_REWARD_MAGNITUDE = 1000.0  # |terminal rewards| and |weights|; a step's reward < 1e4
 
@@ -41,9 +47,18 @@ class RewardConfig:
     rotation_threshold: float = 0.0
     proximity_radius_m: float = 0.0
     proximity_weight: float = 0.0
+    progress_distance: str = "auto"
+    """The distance whose decrease the progress term pays: "straight" (the paper), "route" (the
+    path round the static scene, :class:`envsim.route.Route`; the observation is unchanged),
+    "auto": "route" where ``EnvConfig.goal_input = "waypoint"``, else "straight"."""
 
     def __post_init__(self) -> None:
+        if self.progress_distance not in PROGRESS_DISTANCES:
+            raise ValueError(f"reward.progress_distance={self.progress_distance!r}; allowed: "
+                             + ", ".join(repr(p) for p in PROGRESS_DISTANCES))
         for f in fields(self):
+            if f.name == "progress_distance":
+                continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"reward.{f.name}={v!r} must be a finite number")

@@ -50,8 +50,9 @@ class EnvConfig:
     """What the ``goal`` observation points at. "goal": the robot's goal (the paper).
     "waypoint": the next waypoint of the shortest path to it round the scene's walls and
     obstacles (:class:`envsim.route.Route`, a global planner on a map of the static scene),
-    and the progress reward then counts that path's length instead of the straight distance.
-    Success is reaching the goal either way."""
+    and the progress reward then counts that path's length instead of the straight distance
+    (unless ``reward.progress_distance`` says otherwise). Success is reaching the goal either
+    way."""
 
     def __post_init__(self) -> None:
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
@@ -266,8 +267,10 @@ class SwarmEnv:
         return self._obs()
 
     def _plan(self, which: np.ndarray, new_goals: bool = False) -> None:
-        """Each robot's target and distance to go, for the robots ``which``."""
-        if self.config.goal_input == "goal":
+        """Each robot's target and distance to go (the one progress counts), for the robots
+        ``which``."""
+        waypoints, route_progress = self.config.goal_input == "waypoint", self._route_progress()
+        if not (waypoints or route_progress):
             self._target = self.goals
             self._path_m = self._goal_dist()
             return
@@ -276,8 +279,14 @@ class SwarmEnv:
             self._route = Route(self.spec.obstacles, self.spec.arena_side_m, self.goals,
                                 roadmap=old)
         target, length = self._route.plan(self._pose[:, :2], which)
-        self._target = target
-        self._path_m = np.where(which, length, self._path_m)
+        self._target = target if waypoints else self.goals
+        self._path_m = np.where(which, length, self._path_m) if route_progress \
+            else self._goal_dist()
+
+    def _route_progress(self) -> bool:
+        """Whether progress counts the route's length (else the straight distance)."""
+        p = self.config.reward.progress_distance
+        return p == "route" or (p == "auto" and self.config.goal_input == "waypoint")
 
     def step(self, actions: np.ndarray) -> StepOut:
         if self._needs_reset:
@@ -290,7 +299,7 @@ class SwarmEnv:
         w = np.where(active, act[:, 1], 0.0)
         # distance to go before the move: the straight one, or the route's as the last plan
         # left it (poses change only in step and reset)
-        d_prev = self._goal_dist() if cfg.goal_input == "goal" else self._path_m.copy()
+        d_prev = self._path_m.copy() if self._route_progress() else self._goal_dist()
         reached = np.zeros(n, dtype=bool)
         collided = np.zeros(n, dtype=bool)
         h = self.dt / cfg.substeps
@@ -414,7 +423,11 @@ class SwarmEnv:
         """Use ``reward`` from the next step on (a curriculum stage's reward overrides)."""
         if not isinstance(reward, RewardConfig):
             raise TypeError(f"set_reward() takes an envsim.RewardConfig, got {type(reward)!r}")
+        before = self._route_progress()
         self.config = replace(self.config, reward=reward)
+        if self._route_progress() != before and not self._needs_reset:
+            # the distance to go changes meaning: re-measure it before the next step's progress
+            self._plan(self.alive, new_goals=True)
 
     def _goal_dist(self) -> np.ndarray:
         return np.hypot(*(self.goals - self._pose[:, :2]).T)

@@ -239,6 +239,10 @@ class RunConfig:
     eval_episodes: int = _f(0, "episodes per validation scene; 0 = the suite's", "int",
                             lo=0, hi=100_000)
     eval_envs: int = _f(4, "envs stepped together per validation scene", "int", lo=1, hi=256)
+    init_from: str = _f("", "start a new run from these policy weights (an exported policy, a "
+                        "checkpoint or a run dir): the network only; the optimizer, counters, "
+                        "learning-rate schedule and curriculum start fresh (fine-tuning); "
+                        "empty = random initialisation", "str")
 
     def __post_init__(self) -> None:
         _check("run", self)

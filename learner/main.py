@@ -12,6 +12,7 @@ Examples::
     python -m learner.main --preset paper --actors 1
     python -m learner.main --config my.toml --set ppo.lr=1e-4 --run-dir runs/lr1e-4
     python -m learner.main --run-dir runs/lr1e-4 --resume --total-steps 400000
+    python -m learner.main --init-from policies/default.pt --set env.scenario='"my_mix.toml"'
     python -m learner.main --address auto --actors 32 --envs-per-actor 4
 """
 
@@ -43,6 +44,7 @@ FLAG_KEYS = {
     "address": ("run", "address"),
     "checkpoint_every": ("run", "checkpoint_every"),
     "mujoco_gl": ("run", "mujoco_gl"),
+    "init_from": ("run", "init_from"),
 }
 
 
@@ -82,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the run in --run-dir from its newest good checkpoint, with "
                         "its saved config.toml as the base (flags may still change e.g. "
                         "--total-steps)")
+    g.add_argument("--init-from", metavar="POLICY", help=h("run", "init_from"))
     g.add_argument("--seed", type=int, help=h("run", "seed"))
     g.add_argument("--device", choices=C.DEVICES, help=h("run", "device"))
     g.add_argument("--checkpoint-every", type=int, help=h("run", "checkpoint_every"))
@@ -163,7 +166,49 @@ def validate(argv: list[str] | None = None):
     state = None if args.print_config else check_run_dir(cfg, args.resume)
     if state is not None:
         check_resume(cfg, env_cfg, state)
+    elif cfg.run.init_from and not args.print_config:
+        init_weights(cfg, env_cfg)
     return args, cfg, env_cfg, spec, device, state
+
+
+def check_network(saved: C.TrainConfig, cfg: C.TrainConfig, env_cfg: Any, what: str,
+                  theirs: str) -> None:
+    """ConfigError unless ``cfg`` builds the network ``saved`` trained: same PPO network
+    options and the same depth input. ``what`` names the operation, ``theirs`` the source."""
+    for key in ("learn_std", "encoder", "frame_features"):
+        if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
+            raise C.ConfigError(
+                f"ppo.{key} cannot change on {what} (the network differs): {theirs} has "
+                f"{getattr(saved.ppo, key)!r}, the command line asks for "
+                f"{getattr(cfg.ppo, key)!r}")
+    was, now = C.build_env(saved.env)[0].camera.spec, env_cfg.camera.spec
+    for key in ("width", "height", "history", "max_range_m"):
+        if getattr(was, key) != getattr(now, key):
+            raise C.ConfigError(
+                f"env.camera cannot change {key} on {what} (the network's input differs): "
+                f"{theirs} has {getattr(was, key)!r}, the command line asks for "
+                f"{getattr(now, key)!r}")
+
+
+def init_weights(cfg: C.TrainConfig, env_cfg: Any) -> tuple[dict[str, Any], Path]:
+    """The policy weights ``run.init_from`` names, checked against this run's network:
+    ``(net state dict, path)``; ConfigError naming the file and the mismatch otherwise."""
+    from learner.learner import Learner
+
+    src = cfg.run.init_from
+    try:
+        state, where = ckpt.load_path(src)
+        net = ckpt.net_state(state, where)
+        trained = C.loads(state["config_toml"], source=f"{where}: config_toml")
+    except (ckpt.CheckpointError, C.ConfigError) as e:
+        raise C.ConfigError(f"run.init_from = {src!r}: {e}") from None
+    check_network(trained, cfg, env_cfg, "--init-from", str(where))
+    try:
+        Learner(env_cfg.camera.spec, cfg.ppo).net.load_state_dict(net, strict=True)
+    except RuntimeError as e:
+        raise C.ConfigError(f"run.init_from = {src!r}: its weights do not fit this run's "
+                            f"network ({str(e).splitlines()[0]})") from None
+    return net, where
 
 
 def check_resume(cfg: C.TrainConfig, env_cfg: Any, state: dict[str, Any]) -> None:
@@ -173,19 +218,7 @@ def check_resume(cfg: C.TrainConfig, env_cfg: Any, state: dict[str, Any]) -> Non
     from learner.learner import Learner
 
     saved = C.load(Path(cfg.run.run_dir) / "config.toml")
-    for key in ("learn_std", "encoder", "frame_features"):
-        if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
-            raise C.ConfigError(
-                f"ppo.{key} cannot change on --resume (the network differs): the run has "
-                f"{getattr(saved.ppo, key)!r}, the command line asks for "
-                f"{getattr(cfg.ppo, key)!r}")
-    was, now = C.build_env(saved.env)[0].camera.spec, env_cfg.camera.spec
-    for key in ("width", "height", "history", "max_range_m"):
-        if getattr(was, key) != getattr(now, key):
-            raise C.ConfigError(
-                f"env.camera cannot change {key} on --resume (the network's input differs): "
-                f"the run has {getattr(was, key)!r}, the command line asks for "
-                f"{getattr(now, key)!r}")
+    check_network(saved, cfg, env_cfg, "--resume", "the run")
     trainer = state.get("trainer")
     if not isinstance(trainer, dict) or trainer.get("exported") or not {
             "counters", "wall_s", "episodes"} <= set(trainer):
@@ -287,6 +320,11 @@ def main(argv: list[str] | None = None) -> int:
     run = RunDir(cfg.run.run_dir)
     run.create(cfg)
     learner = Learner(env_cfg.camera.spec, cfg.ppo, device=device, seed=cfg.run.seed)
+    if state is None and cfg.run.init_from:
+        net, where = init_weights(cfg, env_cfg)
+        learner.net.load_state_dict(net, strict=True)
+        print(f"[init] policy weights from {where}; optimizer, counters, learning-rate "
+              "schedule and curriculum start fresh", file=sys.stderr)
     start_update = int(state["update"]) if state is not None else 0
     seed = worker_seed(cfg.run.seed, start_update)
     policy_config = C.policy_options(cfg.ppo)

@@ -25,6 +25,16 @@ def staged_scene() -> envsim.ScenarioSpec:
 
 
 @pytest.fixture(scope="session")
+def tiny_args() -> list[str]:
+    """``learner.main`` flags for a serial run of a few 16-row updates on the square, a
+    checkpoint every update and no validation (add ``--run-dir`` and ``--total-steps``)."""
+    return ["--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "4",
+            "--update-agent-steps", "16", "--quiet", "--checkpoint-every", "1",
+            "--set", "ppo.minibatches=2", "--set", "ppo.epochs=1", "--set", "run.eval_every=0",
+            "--set", "env.scenario=square"]
+
+
+@pytest.fixture(scope="session")
 def ray_trainer_run():
     """:func:`train_with_ray_collector`, for the tests of live Ray runs."""
     return train_with_ray_collector

@@ -13,23 +13,18 @@ from learner.export import slim_state
 from learner.learner import Learner
 from learner.main import main
 
-ARGS = ["--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "4",
-        "--update-agent-steps", "16", "--quiet", "--checkpoint-every", "1",
-        "--set", "ppo.minibatches=2", "--set", "ppo.epochs=1", "--set", "run.eval_every=0",
-        "--set", "env.scenario=square"]
-
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+def run_dir(tiny_args, tmp_path_factory):
     d = tmp_path_factory.mktemp("resume") / "run"
-    assert main([*ARGS, "--run-dir", str(d), "--total-steps", "16"]) == 0
+    assert main([*tiny_args, "--run-dir", str(d), "--total-steps", "16"]) == 0
     return d
 
 
-def refused(run_dir, capsys, *extra) -> str:
+def refused(tiny_args, run_dir, capsys, *extra) -> str:
     config = (run_dir / "config.toml").read_bytes()
     metrics = (run_dir / "metrics.jsonl").read_bytes()
-    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps", "32",
+    assert main([*tiny_args, "--run-dir", str(run_dir), "--resume", "--total-steps", "32",
                  *extra]) == 2
     # nothing in the run dir was rewritten
     assert (run_dir / "config.toml").read_bytes() == config
@@ -43,8 +38,9 @@ def refused(run_dir, capsys, *extra) -> str:
                                         ("env.camera.history=4", "history"),
                                         ('ppo.encoder="stacked"', "encoder"),
                                         ("ppo.frame_features=32", "frame_features")])
-def test_network_changes_are_refused_before_writing(run_dir, capsys, change, key):
-    err = refused(run_dir, capsys, "--set", change)
+def test_network_changes_are_refused_before_writing(tiny_args, run_dir, capsys, change,
+                                                    key):
+    err = refused(tiny_args, run_dir, capsys, "--set", change)
     assert key in err and "--resume" in err
 
 
@@ -64,7 +60,7 @@ def restore(run_dir, saved) -> None:
         p.write_bytes(b)
 
 
-def test_exported_policies_and_other_states_are_refused(run_dir, capsys):
+def test_exported_policies_and_other_states_are_refused(tiny_args, run_dir, capsys):
     good = ckpt.load_checkpoint(run_dir / "checkpoints" / ckpt.LATEST)
     other = Learner(envsim.CameraConfig().spec,
                     C.PPOConfig(encoder="stacked")).state_dict()  # another architecture
@@ -77,14 +73,14 @@ def test_exported_policies_and_other_states_are_refused(run_dir, capsys):
     for name, state in cases.items():
         saved = swap_latest(run_dir, state)
         try:
-            err = refused(run_dir, capsys)
+            err = refused(tiny_args, run_dir, capsys)
             assert "checkpoint" in err, name
         finally:
             restore(run_dir, saved)
 
 
-def test_the_run_still_resumes_after_refusals(run_dir, capsys):
-    assert main([*ARGS, "--run-dir", str(run_dir), "--resume", "--total-steps", "32"]) == 0
+def test_the_run_still_resumes_after_refusals(tiny_args, run_dir, capsys):
+    assert main([*tiny_args, "--run-dir", str(run_dir), "--resume", "--total-steps", "32"]) == 0
     state = ckpt.load_checkpoint(run_dir / "checkpoints" / ckpt.LATEST)
     assert state["learner"]["agent_steps"] >= 32
     assert all(torch.isfinite(v).all() for v in state["learner"]["net"].values()
@@ -92,14 +88,14 @@ def test_the_run_still_resumes_after_refusals(run_dir, capsys):
 
 
 def test_resume_says_when_the_learning_rate_steps_and_the_rate_follows_the_config(
-        tmp_path, capsys):
+        tiny_args, tmp_path, capsys):
     """A longer run.total_steps on --resume under anneal_lr makes the rate step up at the
     resume; the resume says so with both rates and what changed, says nothing where the rate
     stays, and the optimizer then runs at the new config's rate."""
     from learner.main import lr_schedule_change
 
     run_dir = tmp_path / "run"
-    args = [*ARGS, "--run-dir", str(run_dir), "--set", "ppo.anneal_lr=true",
+    args = [*tiny_args, "--run-dir", str(run_dir), "--set", "ppo.anneal_lr=true",
             "--set", "ppo.lr_final_frac=0.1"]
     assert main([*args, "--total-steps", "16"]) == 0
     state, _, _ = ckpt.load_latest(run_dir / "checkpoints")

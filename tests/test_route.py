@@ -80,6 +80,82 @@ def test_waypoint_observation_and_progress_follow_the_path():
         routed.close()
 
 
+def make_progress(progress: str, goal_input: str = "goal") -> envsim.SwarmEnv:
+    cfg = envsim.EnvConfig(max_steps=20, collision_ends="agent", goal_input=goal_input,
+                           reward=envsim.RewardConfig(progress_distance=progress))
+    return envsim.SwarmEnv(SPEC, cfg, seed=0)
+
+
+def test_route_progress_pays_the_path_with_the_goal_observation_unchanged():
+    """``reward.progress_distance = "route"``: the geodesic reward of Habitat's PointNav on the
+    goal input of the paper; "auto" follows the goal input."""
+    act = np.array([[0.5, 0.0], [0.5, 0.0]], np.float32)
+    envs = {p: make_progress(p) for p in ("straight", "route", "auto")}
+    wp = make_progress("auto", "waypoint")
+    route = Route(SPEC.obstacles, SPEC.arena_side_m, np.array([[1.0, -2.0], [1.0, 3.0]]))
+    try:
+        obs = {p: e.reset(seed=1) for p, e in envs.items()}
+        o_wp = wp.reset(seed=1)
+        for p in ("route", "auto"):  # the observation is the goal's, as without the route
+            np.testing.assert_array_equal(obs[p].goal, obs["straight"].goal)
+            np.testing.assert_allclose(envs[p].targets(), envs[p].goals)
+        xy0 = envs["route"].poses()[:, :2]
+        _, before = route.plan(xy0, np.array([True, True]))
+        out = {p: e.step(act) for p, e in envs.items()}
+        out_wp = wp.step(act)
+        xy1 = envs["route"].poses()[:, :2]
+        _, after = route.plan(xy1, np.array([True, True]))
+        w = envsim.RewardConfig().progress_weight
+        # robot 0 drives north along the wall: the path shortens, the straight line grows
+        np.testing.assert_allclose(out["route"].terms["goal"], w * (before - after), atol=1e-5)
+        straight = np.hypot(*(envs["route"].goals - xy0).T) - np.hypot(
+            *(envs["route"].goals - xy1).T)
+        np.testing.assert_allclose(out["straight"].terms["goal"], w * straight, atol=1e-5)
+        assert out["straight"].terms["goal"][0] < 0 < out["route"].terms["goal"][0]
+        # robot 1 sees its goal: both distances agree
+        assert out["route"].terms["goal"][1] == pytest.approx(out["straight"].terms["goal"][1])
+        # "auto" is the straight line with the goal input and the path with waypoints
+        np.testing.assert_array_equal(out["auto"].terms["goal"], out["straight"].terms["goal"])
+        np.testing.assert_allclose(out_wp.terms["goal"], out["route"].terms["goal"], atol=1e-6)
+        assert abs(o_wp.goal[0, 1]) < 0.6 < abs(obs["route"].goal[0, 1])
+    finally:
+        for e in (*envs.values(), wp):
+            e.close()
+
+
+def test_switching_the_progress_distance_mid_episode_measures_from_the_switch():
+    """A curriculum stage may switch ``progress_distance``; the next step's progress is the
+    new distance's change over that step, not the jump between the two distances."""
+    env = make_progress("straight")
+    route = Route(SPEC.obstacles, SPEC.arena_side_m, np.array([[1.0, -2.0], [1.0, 3.0]]))
+    act = np.array([[0.5, 0.0], [0.5, 0.0]], np.float32)
+    try:
+        env.reset(seed=1)
+        env.step(act)
+        env.set_reward(envsim.RewardConfig(progress_distance="route"))
+        _, before = route.plan(env.poses()[:, :2], np.array([True, True]))
+        out = env.step(act)
+        _, after = route.plan(env.poses()[:, :2], np.array([True, True]))
+        w = envsim.RewardConfig().progress_weight
+        np.testing.assert_allclose(out.terms["goal"], w * (before - after), atol=1e-5)
+        assert 0 < out.terms["goal"][0] < w * 0.5 * env.dt + 1e-6
+    finally:
+        env.close()
+
+
+def test_progress_distance_is_a_reward_value_with_a_clear_error():
+    cfg, _ = C.build_env(C.apply(C.default(), C.parse_assignment(
+        'env.reward.progress_distance="route"')).env)
+    assert cfg.reward.progress_distance == "route"
+    assert C.build_env(C.default().env)[0].reward.progress_distance == "auto"
+    with pytest.raises(C.ConfigError, match="progress_distance='geodesic'; allowed: 'auto', "
+                                            "'straight', 'route'"):
+        C.build_env(C.apply(C.default(), C.parse_assignment(
+            'env.reward.progress_distance="geodesic"')).env)
+    with pytest.raises(ValueError, match="must be a finite number"):
+        envsim.RewardConfig(progress_weight="route")
+
+
 def test_goal_input_is_a_config_value_with_a_clear_error():
     cfg, _ = C.build_env(C.apply(C.default(), C.parse_assignment('env.goal_input="waypoint"')).env)
     assert cfg.goal_input == "waypoint"
