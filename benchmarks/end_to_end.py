@@ -20,8 +20,17 @@ baseline sets ``ppo.encoder = "stacked"``, ``ppo.segment_steps = 0`` and
 (torch, though through ``ActingNet`` rather than the module). Validation is off in both
 (``run.eval_every = 0``).
 
+With ``--baseline 1-thread`` both runs are the default config with 2 actors and the
+baseline sets ``run.learner_threads = 1``: what the learner's second intra-op thread buys
+(or costs) when the actors share the same cores. ``--scenario`` trains both on one scene or
+mix instead of the curriculum (whose first stage is the lightest), and ``--pairs N`` runs N
+interleaved pairs (A B A B ...) and reports their mean rates, since a shared machine's speed
+drifts over minutes.
+
     python benchmarks/end_to_end.py [--total-steps 1536] [--no-append]
     python benchmarks/end_to_end.py --baseline stacked --total-steps 20480
+    python benchmarks/end_to_end.py --baseline 1-thread --scenario generalist_crowds \
+        --total-steps 24576 --pairs 2
 """
 
 from __future__ import annotations
@@ -73,9 +82,14 @@ def run(tag: str, args: list[str], workdir: Path) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--baseline", choices=("serial", "stacked"), default="serial",
+    p.add_argument("--baseline", choices=("serial", "stacked", "1-thread"), default="serial",
                    help="serial: 2 Ray actors vs one in-process loop; stacked: the default "
-                   "network vs the stacked one, both on 2 Ray actors")
+                   "network vs the stacked one, both on 2 Ray actors; 1-thread: the default "
+                   "config vs run.learner_threads = 1, both on 2 Ray actors")
+    p.add_argument("--scenario", default=None, help="env.scenario of both runs (default: the "
+                   "config's)")
+    p.add_argument("--pairs", type=int, default=1, help="interleaved pairs of runs (stacked, "
+                   "1-thread)")
     p.add_argument("--envs-per-actor", type=int, default=None)
     p.add_argument("--fragment-steps", type=int, default=None)
     p.add_argument("--update-agent-steps", type=int, default=None)
@@ -84,8 +98,8 @@ def main() -> None:
     p.add_argument("--minibatches", type=int, default=None)
     p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     a = p.parse_args()
-    if a.baseline == "stacked":
-        return compare_encoders(a)
+    if a.baseline in ("stacked", "1-thread"):
+        return compare_default(a)
     for k, v in (("envs_per_actor", 1), ("fragment_steps", 32), ("update_agent_steps", 256),
                  ("epochs", 2), ("minibatches", 4)):
         if getattr(a, k) is None:
@@ -129,10 +143,19 @@ def breakdown(r: dict) -> str:
             f"transfer {r['transfer_s']:.2f}")
 
 
-def compare_encoders(a: argparse.Namespace) -> None:
-    """The default config's network against the stacked one, both on 2 Ray actors."""
+def mean_run(runs: list[dict]) -> dict:
+    """Pairs of runs -> one row: rates and seconds averaged (the first run's command)."""
+    return {k: (sum(r[k] for r in runs) / len(runs) if isinstance(runs[0][k], int | float)
+                else runs[0][k]) for k in runs[0]}
+
+
+def compare_default(a: argparse.Namespace) -> None:
+    """The default config against a baseline (the stacked network, or a 1-thread learner),
+    both on 2 Ray actors, in ``--pairs`` interleaved pairs."""
     args = ["--actors", "2", "--total-steps", str(a.total_steps), "--checkpoint-every", "1000",
             "--set", "run.eval_every=0"]
+    if a.scenario:
+        args += ["--set", f"env.scenario={json.dumps(a.scenario)}"]
     for flag, v in (("--envs-per-actor", a.envs_per_actor), ("--fragment-steps",
                     a.fragment_steps), ("--update-agent-steps", a.update_agent_steps)):
         if v is not None:
@@ -140,14 +163,11 @@ def compare_encoders(a: argparse.Namespace) -> None:
     for key, v in (("epochs", a.epochs), ("minibatches", a.minibatches)):
         if v is not None:
             args += ["--set", f"ppo.{key}={v}"]
+    if a.baseline == "1-thread":
+        return compare_threads(a, args)
     stacked_args = [*args, "--set", 'ppo.encoder="stacked"', "--set", "ppo.segment_steps=0",
                     "--set", 'rollout.inference="torch"']
-    workdir = Path(tempfile.mkdtemp(prefix="e2e_bench_"))
-    try:
-        default = run("default", args, workdir)
-        stacked = run("stacked", stacked_args, workdir)
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
+    default, stacked = run_pairs(a.pairs, ("default", args), ("stacked", stacked_args))
     ratio = default["steady"] / stacked["steady"]
     for tag, r in (("default", default), ("stacked", stacked)):
         steps = r["agent_steps_actors"]
@@ -169,6 +189,43 @@ def compare_encoders(a: argparse.Namespace) -> None:
              f"{1e3 * default['inference_s'] / default['agent_steps_actors']:.3f} / "
              f"{1e3 * stacked['inference_s'] / stacked['agent_steps_actors']:.3f} "
              f"({infer:.2f})", breakdown(default), breakdown(stacked), machine()],
+            ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
+
+
+
+def run_pairs(pairs: int, a: tuple[str, list[str]], b: tuple[str, list[str]]
+              ) -> tuple[dict, dict]:
+    """``pairs`` interleaved runs of ``a`` and ``b`` (tag, args); their mean rows."""
+    workdir = Path(tempfile.mkdtemp(prefix="e2e_bench_"))
+    ra, rb = [], []
+    try:
+        for i in range(pairs):
+            ra.append(run(f"{a[0]}{i}", a[1], workdir))
+            rb.append(run(f"{b[0]}{i}", b[1], workdir))
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return mean_run(ra), mean_run(rb)
+
+
+def compare_threads(a: argparse.Namespace, args: list[str]) -> None:
+    """The default learner's torch threads against one thread, both beside 2 actors."""
+    default, one = run_pairs(a.pairs, ("default", args),
+                             ("one", [*args, "--set", "run.learner_threads=1"]))
+    ratio = default["steady"] / one["steady"]
+    for tag, r in (("default", default), ("1 thread", one)):
+        print(f"{tag:>8}: {r['steady']:.0f} agent-steps/s steady ({r['updates']:.0f} updates, "
+              f"{r['wall_s']:.1f} s); {breakdown(r)}")
+    print(f"ratio default/1-thread: {ratio:.2f} (mean of {a.pairs} interleaved pairs)")
+    if not a.no_append:
+        append_row(
+            "End-to-end: learner threads, default vs 1 (2 Ray actors, default config)",
+            ["setup", "default agent-steps/s", "1-thread agent-steps/s", "ratio",
+             "default time s (env (render)/infer/update/wait/transfer)", "1-thread time s",
+             "machine"],
+            [f"{a.total_steps} agent-steps x {a.pairs} pairs, "
+             f"{a.scenario or 'the config scenario'}", f"{default['steady']:.0f}",
+             f"{one['steady']:.0f}", f"{ratio:.2f}", breakdown(default), breakdown(one),
+             machine()],
             ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
 
 
