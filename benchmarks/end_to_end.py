@@ -192,7 +192,6 @@ def compare_default(a: argparse.Namespace) -> None:
             ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
 
 
-
 def run_pairs(pairs: int, a: tuple[str, list[str]], b: tuple[str, list[str]]
               ) -> tuple[dict, dict]:
     """``pairs`` interleaved runs of ``a`` and ``b`` (tag, args); their mean rows."""

@@ -143,7 +143,8 @@ def check_run_dir(cfg: C.TrainConfig, resume: bool) -> dict[str, Any] | None:
 def validate(argv: list[str] | None = None):
     """Parse and check everything that can be checked without Ray.
 
-    Returns ``(args, cfg, env_config, scenario_spec, device, resume_state)``."""
+    Returns ``(args, cfg, env_config, scenario_spec, device, resume_state, init)``, ``init``
+    the checked ``(weights, path)`` of ``run.init_from`` for a new run, else None."""
     args = build_parser().parse_args(argv)
     cfg = resolve_args(args)
     if cfg.rollout.sync and cfg.rollout.inflight_per_actor != 1:
@@ -164,11 +165,12 @@ def validate(argv: list[str] | None = None):
 
     device = resolve_device(cfg.run.device)
     state = None if args.print_config else check_run_dir(cfg, args.resume)
+    init = None
     if state is not None:
         check_resume(cfg, env_cfg, state)
     elif cfg.run.init_from and not args.print_config:
-        init_weights(cfg, env_cfg)
-    return args, cfg, env_cfg, spec, device, state
+        init = init_weights(cfg, env_cfg)
+    return args, cfg, env_cfg, spec, device, state, init
 
 
 def check_network(saved: C.TrainConfig, cfg: C.TrainConfig, env_cfg: Any, what: str,
@@ -297,7 +299,7 @@ def actor_env_vars(cfg: C.TrainConfig) -> dict[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        args, cfg, env_cfg, spec, device, state = validate(argv)
+        args, cfg, env_cfg, spec, device, state, init = validate(argv)
     except C.ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -320,8 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     run = RunDir(cfg.run.run_dir)
     run.create(cfg)
     learner = Learner(env_cfg.camera.spec, cfg.ppo, device=device, seed=cfg.run.seed)
-    if state is None and cfg.run.init_from:
-        net, where = init_weights(cfg, env_cfg)
+    if init is not None:
+        net, where = init
         learner.net.load_state_dict(net, strict=True)
         print(f"[init] policy weights from {where}; optimizer, counters, learning-rate "
               "schedule and curriculum start fresh", file=sys.stderr)
