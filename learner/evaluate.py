@@ -21,6 +21,9 @@ Other numbers:
 - ``min_separation_m``: the smallest surface gap (centre distance minus two robot radii,
   clipped at 0 = touching) between any two robots still in the arena, over all episodes;
   ``mean_min_separation_m`` averages each episode's minimum;
+- ``ci95``: ``{"success_rate": [lo, hi], "collision_rate": [lo, hi]}``, 95 % percentile
+  bootstrap intervals over episodes (:func:`episode_ci95`), because the robots of an episode
+  are not independent trials;
 - ``per_robot``: the three rates per robot index; ``per_episode``: each episode's reset seed,
   scene, robot count, length, outcomes and minimum separation; ``wall_s``: the evaluation's
   wall time.
@@ -485,6 +488,39 @@ def _mean(x: Any) -> float | None:
     return float(x.mean()) if x.size else None
 
 
+CI_RESAMPLES = 2000
+
+
+def episode_ci95(per_episode: list[dict[str, Any]] | list[list[dict[str, Any]]],
+                 outcome: str = "success", resamples: int = CI_RESAMPLES,
+                 seed: int = 0) -> list[float]:
+    """95 % interval of an outcome's rate over robot-episodes, by the percentile bootstrap
+    over *episodes* (a cluster bootstrap: the robots of one episode share its scene and
+    interact, so they are not independent trials; resampling robots gives intervals too
+    narrow on a crowded circle, where one collision takes two robots).
+
+    ``per_episode`` is a report's list (each entry's ``outcomes``), or a list of such lists,
+    one per scene, resampled within each scene (a stratified bootstrap, for a suite's pooled
+    rate). The fixed ``seed`` makes the interval a function of the episodes alone."""
+    strata = per_episode if per_episode and isinstance(per_episode[0], list) else [per_episode]
+    rng = np.random.default_rng(seed)
+    k_sum = np.zeros(resamples)
+    n_sum = np.zeros(resamples)
+    for eps in strata:
+        if not eps:
+            continue
+        n = np.array([len(e["outcomes"]) for e in eps], dtype=np.float64)
+        k = np.array([sum(o == outcome for o in e["outcomes"]) for e in eps],
+                     dtype=np.float64)
+        idx = rng.integers(0, n.size, (resamples, n.size))
+        k_sum += k[idx].sum(1)
+        n_sum += n[idx].sum(1)
+    if not n_sum.any():
+        return [float("nan"), float("nan")]
+    lo, hi = np.percentile(k_sum / np.maximum(n_sum, 1.0), [2.5, 97.5])
+    return [float(lo), float(hi)]
+
+
 def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
             cfg: envsim.EnvConfig, recs: list[_Episode], seed: int, deterministic: bool,
             envs: int, wall_s: float) -> dict[str, Any]:
@@ -541,12 +577,20 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
                      "goal_input": cfg.goal_input},
         "env": {"camera": asdict(cfg.camera), "reward": asdict(cfg.reward)},
     }
+    report["ci95"] = {f"{o}_rate": episode_ci95(report["per_episode"], o)
+                      for o in ("success", "collision")}
     if mix:
         counts = [r.n for r in recs]
         report["n_robots_range"] = [min(counts), max(counts)]
         report["scene_counts"] = {name: sum(r.spec.name == name for r in recs)
                             for name in dict.fromkeys(r.spec.name for r in recs)}
     return report
+
+
+def ci(r: dict[str, Any], key: str) -> str:
+    """A report's 95 % interval of ``key`` as ``lo-hi`` (``-`` where the report has none)."""
+    lo_hi = (r.get("ci95") or {}).get(key)
+    return "-" if not lo_hi or any(v != v for v in lo_hi) else f"{lo_hi[0]:.3f}-{lo_hi[1]:.3f}"
 
 
 def print_report(r: dict[str, Any], console: Any = None) -> None:
@@ -570,7 +614,10 @@ def print_report(r: dict[str, Any], console: Any = None) -> None:
     t.add_column("value", justify="right")
     for label, v in (
         ("episodes", str(r["episodes"])), ("robot-episodes", str(r["robot_episodes"])),
-        ("success rate", f(r["success_rate"])), ("collision rate", f(r["collision_rate"])),
+        ("success rate", f(r["success_rate"])),
+        ("  95 % interval (episode bootstrap)", ci(r, "success_rate")),
+        ("collision rate", f(r["collision_rate"])),
+        ("  95 % interval (episode bootstrap)", ci(r, "collision_rate")),
         ("timeout rate", f(r["timeout_rate"])),
         ("all robots reached (episodes)", f(r["all_success_rate"])),
         ("extra time over straight line (s)", f(r["extra_time_s"], ".2f")),

@@ -33,7 +33,8 @@ The result has one report per scene (exactly :func:`~learner.evaluate.evaluate`'
 ``label`` and ``group``), one aggregate per group and an ``overall`` aggregate over every
 scene. Aggregates weight by robot-episodes: the rates are the pooled counts over the pooled
 robot-episodes, ``extra_time_s`` the mean over all successful robot-episodes, ``mean_speed``
-the mean over all robot-steps; ``scene_mean_success_rate`` is the unweighted mean over scenes.
+the mean over all robot-steps; ``scene_mean_success_rate`` is the unweighted mean over scenes;
+``ci95`` (where the scene reports keep ``per_episode``) resamples episodes within each scene.
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ from learner.evaluate import (
     OUTCOMES,
     EvaluationError,
     Policy,
+    ci,
+    episode_ci95,
     evaluate,
     resolve_policy,
 )
@@ -350,6 +353,9 @@ def aggregate(reports: list[dict[str, Any]]) -> dict[str, Any]:
         "agent_steps": steps,
         "wall_s": sum(r["wall_s"] for r in reports),
     }
+    if all(r.get("per_episode") for r in reports):  # a stratified bootstrap over scenes
+        strata = [r["per_episode"] for r in reports]
+        out["ci95"] = {f"{o}_rate": episode_ci95(strata, o) for o in ("success", "collision")}
     assert set(CONTRACT_KEYS) <= set(out)
     return out
 
@@ -365,7 +371,7 @@ def print_suite(result: dict[str, Any], console: Any = None) -> None:
     if console is None:
         console = Console()
         if not console.is_terminal:  # a pipe or a file: no need to squeeze into 80 columns
-            console = Console(width=max(console.width, 132))
+            console = Console(width=max(console.width, 150))
 
     def f(v: Any, spec: str = ".3f") -> str:
         return "-" if v is None else format(v, spec)
@@ -374,13 +380,15 @@ def print_suite(result: dict[str, Any], console: Any = None) -> None:
                     f"seed {result['seed']})")
     for c, j in (("scene", "left"), ("group", "left"), ("robots", "right"),
                  ("episodes", "right"), ("robot-eps", "right"), ("success", "right"),
-                 ("collision", "right"), ("timeout", "right"), ("extra s", "right"),
-                 ("speed", "right"), ("min sep m", "right"), ("wall s", "right")):
+                 ("95 % interval", "right"), ("collision", "right"), ("timeout", "right"),
+                 ("extra s", "right"), ("speed", "right"), ("min sep m", "right"),
+                 ("wall s", "right")):
         t.add_column(c, justify=j)
 
     def row(name: str, group: str, robots: str, r: dict[str, Any], **kw: Any) -> None:
         t.add_row(name, group, robots, str(r["episodes"]), str(r["robot_episodes"]),
-                  f(r["success_rate"]), f(r["collision_rate"]), f(r["timeout_rate"]),
+                  f(r["success_rate"]), ci(r, "success_rate"), f(r["collision_rate"]),
+                  f(r["timeout_rate"]),
                   f(r["extra_time_s"], ".2f"), f(r["mean_speed"], ".2f"),
                   f(r["min_separation_m"], ".2f"), f(r["wall_s"], ".1f"), **kw)
 

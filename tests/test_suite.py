@@ -13,7 +13,7 @@ import torch
 
 import envsim
 from envsim.mix import entry_from_dict
-from learner.evaluate import CONTRACT_KEYS, EvaluationError, evaluate, main
+from learner.evaluate import CONTRACT_KEYS, EvaluationError, episode_ci95, evaluate, main
 from learner.suite import aggregate, builtin_suites, load_suite, run_suite
 
 torch.set_num_threads(1)
@@ -57,6 +57,9 @@ def check_report(r: dict) -> None:
     assert r["robot_episodes"] == sum(e["n_robots"] for e in r["per_episode"])
     assert all(len(e["outcomes"]) == e["n_robots"] for e in r["per_episode"])
     assert len(r["per_episode"]) == r["episodes"]
+    for key in ("success_rate", "collision_rate"):  # the interval holds the point estimate
+        lo, hi = r["ci95"][key]
+        assert 0.0 <= lo <= r[key] <= hi <= 1.0
 
 
 def check_pooled(agg: dict, reports: list[dict]) -> None:
@@ -68,6 +71,8 @@ def check_pooled(agg: dict, reports: list[dict]) -> None:
         assert agg["counts"][o] == sum(r["counts"][o] for r in reports)
         assert math.isclose(agg[f"{o}_rate"], sum(r[f"{o}_rate"] * r["robot_episodes"]
                                                   for r in reports) / n)
+    lo, hi = agg["ci95"]["success_rate"]
+    assert lo <= agg["success_rate"] <= hi
     steps = sum(r["agent_steps"] for r in reports)
     assert math.isclose(agg["mean_speed"],
                         sum(r["mean_speed"] * r["agent_steps"] for r in reports) / steps)
@@ -94,6 +99,32 @@ def test_cli_suite_straight_prints_rows_and_writes_every_scene(two, tmp_path, ca
     check_pooled(r["groups"]["stress"], [circ])
     assert r["overall"]["scenes"] == ["square", "circle_2_4"]
     assert set(CONTRACT_KEYS) <= set(r["overall"])
+
+
+def episodes_of(*outcomes: str) -> list[dict]:
+    """Report-style per_episode entries: one string of s/c/t letters per episode."""
+    word = {"s": "success", "c": "collision", "t": "timeout"}
+    return [{"outcomes": [word[x] for x in o]} for o in outcomes]
+
+
+def test_episode_bootstrap_interval_resamples_episodes_not_robots():
+    assert episode_ci95(episodes_of("ssss", "ssss")) == [1.0, 1.0]
+    assert episode_ci95(episodes_of("cc", "cc"), "collision") == [1.0, 1.0]
+    # 40 episodes of 10 robots, 80 % success either way: all-or-nothing episodes (a circle
+    # whose crush takes everyone) are far less certain than 8 of 10 in every episode.
+    lumped = episodes_of(*["ssssssssss"] * 32, *["cccccccccc"] * 8)
+    spread = episodes_of(*["sssssssscc"] * 40)
+    lo_l, hi_l = episode_ci95(lumped)
+    assert lo_l < 0.8 < hi_l and hi_l - lo_l > 0.15
+    assert episode_ci95(spread) == [0.8, 0.8]
+    assert episode_ci95(lumped) == [lo_l, hi_l]  # seeded: a function of the episodes
+    # ... and as wide as the binomial interval over the 40 episodes, not over 400 robots
+    assert abs((hi_l - lo_l) / 2 - 1.96 * math.sqrt(0.8 * 0.2 / 40)) < 0.03
+    # Stratified: each scene keeps its episode count, so a scene that is always solved
+    # narrows the pooled interval but never moves it outside [min, max] of the scenes.
+    lo_s, hi_s = episode_ci95([lumped, episodes_of(*["ssssssssss"] * 40)])
+    assert 0.9 - (0.8 - lo_l) / 2 - 1e-9 <= lo_s < 0.9 < hi_s <= 1.0
+    assert episode_ci95([]) != episode_ci95([])  # nan: no robot-episodes
 
 
 def test_orca_suite_counts_only_the_robots_of_each_episode(two):
