@@ -1,0 +1,108 @@
+"""learner.compare: paired differences of two real suite results (straight vs ORCA)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from learner.compare import compare, main, paired, rate_difference
+from learner.suite import run_suite
+
+SUITE = """
+name = "pair"
+validation_seed = 10
+test_seed = 20
+episodes = 3
+max_steps = 80
+
+[[scene]]
+label = "square"
+generator = "square"
+
+[[scene]]
+label = "circle4"
+group = "stress"
+generator = "circle"
+n_robots = 4
+radius_m = 2.0
+arena_side_m = 6.0
+"""
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cmp")
+    p = d / "pair.toml"
+    p.write_text(SUITE)
+    out = {}
+    for name, pol, split in (("straight", "straight", "test"), ("orca", "orca", "test"),
+                             ("orca_val", "orca", "validation")):
+        out[name] = run_suite(pol, p, split=split)
+        (d / f"{name}.json").write_text(json.dumps(out[name]))
+    return d, out
+
+
+def test_paired_difference_of_straight_and_orca(results):
+    _, r = results
+    c = compare(r["orca"], r["straight"])
+    assert list(c["rows"]) == ["square", "circle4", "group core", "group stress", "overall"]
+    for row in c["rows"].values():
+        for o in ("success", "collision"):
+            x = row[o]
+            assert x["paired"] is True
+            assert x["diff"] == pytest.approx(x["a"] - x["b"])
+            assert x["ci95"][0] <= x["diff"] <= x["ci95"][1]
+    for label in ("square", "circle4"):
+        s = c["rows"][label]["success"]
+        assert s["a"] == pytest.approx(r["orca"]["scenes"][label]["success_rate"])
+        assert s["b"] == pytest.approx(r["straight"]["scenes"][label]["success_rate"])
+    assert c["rows"]["overall"]["success"]["a"] == pytest.approx(
+        r["orca"]["overall"]["success_rate"])
+    assert c["rows"]["circle4"]["collision"]["diff"] < 0  # straight drives into the others
+    # A policy against itself on the same episodes: no difference, no interval.
+    same = compare(r["orca"], r["orca"])["rows"]["overall"]["success"]
+    assert same["diff"] == 0.0 and same["ci95"] == [0.0, 0.0]
+
+
+def test_other_seeds_are_resampled_independently(results):
+    _, r = results
+    a, b = r["orca"]["scenes"]["circle4"], r["orca_val"]["scenes"]["circle4"]
+    assert not paired(a["per_episode"], b["per_episode"])
+    x = rate_difference([a["per_episode"]], [b["per_episode"]])
+    assert x["paired"] is False
+    # Paired on common episodes, the interval of a policy against itself is [0, 0]; on other
+    # episodes the same policy differs only by chance, and the interval says so.
+    assert x["ci95"][0] <= x["diff"] <= x["ci95"][1]
+
+
+def test_lumped_against_spread_episodes_interval_is_wide():
+    def eps(*words):
+        return [{"seed": i, "n_robots": len(w),
+                 "outcomes": ["success" if ch == "s" else "collision" for ch in w]}
+                for i, w in enumerate(words)]
+    a = eps(*["ssss"] * 15, *["cccc"] * 5)       # 75 %, all-or-nothing episodes
+    b = eps(*["sssc"] * 20)                      # 75 %, the same in every episode
+    x = rate_difference([a], [b])
+    assert x["diff"] == 0.0 and x["paired"] is True
+    assert x["ci95"][0] < -0.1 and x["ci95"][1] > 0.1
+
+
+def test_cli_prints_rows_writes_json_and_refuses_bad_input(results, tmp_path, capsys):
+    d, _ = results
+    out = tmp_path / "diff.json"
+    assert main([str(d / "orca.json"), str(d / "straight.json"), "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    for row in ("square", "circle4", "group stress", "overall", "A - B"):
+        assert row in table
+    assert set(json.loads(out.read_text())["rows"]) >= {"square", "overall"}
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"success_rate": 1.0}')
+    assert main([str(bad), str(d / "straight.json")]) == 2
+    assert "not a suite result" in capsys.readouterr().err
+    stripped = json.loads((d / "orca.json").read_text())
+    for rep in stripped["scenes"].values():
+        rep.pop("per_episode")
+    (tmp_path / "s.json").write_text(json.dumps(stripped))
+    assert main([str(tmp_path / "s.json"), str(d / "straight.json")]) == 2
+    assert "per_episode" in capsys.readouterr().err
