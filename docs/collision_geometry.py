@@ -94,6 +94,9 @@ def main() -> None:
         "neither_in_view": neither,
         "bearing_hist_deg": np.histogram([abs(h["bearing_deg"]) for h in rr],
                                          bins=[0, 30, 60, 90, 120, 150, 180])[0].tolist(),
+        "bearing_hist_10deg": np.histogram([abs(h["bearing_deg"]) for h in rr],
+                                           bins=np.arange(0, 181, 10))[0].tolist(),
+        "speed_median_m_s": float(np.median([h["speed"] for h in rr])) if rr else None,
     }
     print(json.dumps(summary, indent=1))
     if args.json:
