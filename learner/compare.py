@@ -9,9 +9,13 @@ bootstrap: common random numbers cancel the scene-to-scene variance and the inte
 narrower than the two reports' own intervals suggest). Otherwise the two are resampled
 independently, and the table says so.
 
-A difference whose interval excludes 0 is marked ``*``. The intervals are per row, not
-corrected for the 15-20 rows a suite has: expect about one row in twenty to be marked by
-chance.
+Where episodes are paired, an exact sign test over them (which policy had more robots
+succeed, or collide, in the same episode) is printed beside the interval: near 0 or 100 % a
+handful of discordant episodes gives a percentile interval that excludes 0 too easily, and
+the test does not. A row is marked ``*`` when the interval excludes 0 and the sign test has
+p < 0.05. Both are per row, not corrected for the 15-20 rows a suite has: expect about one
+row in twenty to be marked by chance. Scenes in only one file are left out (and listed); the
+overall row is then ``overall (common scenes)``.
 
     python -m learner.compare docs/eval/suite_ft1943.json docs/eval/suite_default6.json
     python -m learner.compare new.json old.json --json diff.json
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,95 +44,156 @@ def _counts(eps: list[dict[str, Any]], outcome: str) -> tuple[np.ndarray, np.nda
 
 
 def paired(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
-    """Whether two reports' episodes are the same episodes (same seeds, in order)."""
-    return len(a) == len(b) and all(x.get("seed") == y.get("seed") and
-                                    x.get("n_robots") == y.get("n_robots")
-                                    for x, y in zip(a, b, strict=True))
+    """Whether two reports' episodes are the same episodes: the same seeds, scenes and robot
+    counts, in order (the same suite file, split and episode count give this)."""
+    return len(a) == len(b) and all(
+        x.get("seed") is not None and x.get("seed") == y.get("seed")
+        and x.get("n_robots") == y.get("n_robots") and x.get("scene") == y.get("scene")
+        for x, y in zip(a, b, strict=True))
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test: the probability, with no difference, of a split of the
+    ``wins + losses`` discordant pairs at least as uneven as this one (ties are dropped)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
 
 
 def rate_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]],
                     outcome: str = "success", resamples: int = CI_RESAMPLES,
                     seed: int = 0) -> dict[str, Any]:
     """Difference of pooled rates A - B over the scenes (strata) ``a`` and ``b`` (lists of
-    report ``per_episode`` lists, scene for scene), with a 95 % percentile bootstrap interval:
-    ``{"a", "b", "diff", "ci95": [lo, hi], "paired"}``. Scenes are resampled separately
-    (stratified); within a scene, paired when :func:`paired` holds for every scene."""
+    report ``per_episode`` lists, scene for scene), with a 95 % percentile bootstrap interval.
+
+    Each scene is resampled on its own (stratified): jointly for A and B where its episodes
+    are :func:`paired`, independently where not. Returns ``{"a", "b", "diff", "ci95": [lo,
+    hi], "paired": True | False | "partly", "sign_test": {"a_more", "b_more", "p"} | None}``;
+    the sign test (over paired episodes only: which policy had more robots with the
+    outcome) is exact, so it stays honest where the bootstrap is not: near 0 or 100 %, where
+    a handful of discordant episodes gives a percentile interval that excludes 0 too easily."""
     if len(a) != len(b) or not a:
         raise ValueError("rate_difference needs the same, non-empty list of scenes for A and B")
-    pair = all(paired(x, y) for x, y in zip(a, b, strict=True))
     rng = np.random.default_rng(seed)
     tot = {s: [np.zeros(resamples), np.zeros(resamples)] for s in "ab"}
     point = {s: [0.0, 0.0] for s in "ab"}
-    for ea, eb in zip(a, b, strict=True):
+    pairs = [paired(x, y) for x, y in zip(a, b, strict=True)]
+    more = [0, 0]
+    for ea, eb, pair in zip(a, b, pairs, strict=True):
+        if not ea or not eb:
+            continue
         ka, na = _counts(ea, outcome)
         kb, nb = _counts(eb, outcome)
         ia = rng.integers(0, na.size, (resamples, na.size))
         ib = ia if pair else rng.integers(0, nb.size, (resamples, nb.size))
-        for s, k, n, i in (("a", ka, na, ia), ("b", kb, nb, ib)):
-            tot[s][0] += k[i].sum(1)
-            tot[s][1] += n[i].sum(1)
-            point[s][0] += k.sum()
-            point[s][1] += n.sum()
-    ra, rb = (point[s][0] / point[s][1] for s in "ab")
+        for side, k, n, i in (("a", ka, na, ia), ("b", kb, nb, ib)):
+            tot[side][0] += k[i].sum(1)
+            tot[side][1] += n[i].sum(1)
+            point[side][0] += k.sum()
+            point[side][1] += n.sum()
+        if pair:
+            more[0] += int((ka > kb).sum())
+            more[1] += int((kb > ka).sum())
+    if not point["a"][1] or not point["b"][1]:
+        raise ValueError("rate_difference: no robot-episodes on one side")
+    ra, rb = (point[side][0] / point[side][1] for side in "ab")
     diffs = tot["a"][0] / tot["a"][1] - tot["b"][0] / tot["b"][1]
     lo, hi = np.percentile(diffs, [2.5, 97.5])
+    kind: bool | str = all(pairs) or ("partly" if any(pairs) else False)
+    sign = {"a_more": more[0], "b_more": more[1], "p": sign_test_p(*more)} if any(pairs) \
+        else None
     return {"a": float(ra), "b": float(rb), "diff": float(ra - rb),
-            "ci95": [float(lo), float(hi)], "paired": pair}
+            "ci95": [float(lo), float(hi)], "paired": kind, "sign_test": sign}
 
 
-def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    """Rows for the scenes both suite results have, their groups and overall."""
+def significant(x: dict[str, Any], alpha: float = 0.05) -> bool:
+    """A row's difference is marked when its interval excludes 0 and, where episodes are
+    paired, the exact sign test agrees (p < ``alpha``)."""
+    lo, hi = x["ci95"]
+    if not (lo > 0 or hi < 0):
+        return False
+    return x["sign_test"] is None or x["sign_test"]["p"] < alpha
+
+
+def compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str] = ("A", "B")
+            ) -> dict[str, Any]:
+    """Rows for the scenes both suite results have, their groups (A's grouping) and overall;
+    ``only_a`` / ``only_b`` list the scenes left out, and then the overall row is named
+    ``overall (common scenes)``."""
     scenes = [s for s in a["scenes"] if s in b["scenes"]]
+    only = {side: [s for s in r["scenes"] if s not in other["scenes"]]
+            for side, r, other in (("a", a, b), ("b", b, a))}
     if not scenes:
-        raise ValueError("the two results have no scene label in common")
-    missing = [s for s in scenes for r in (a, b) if not r["scenes"][s].get("per_episode")]
-    if missing:
-        raise ValueError(f"scene(s) {sorted(set(missing))} have no per_episode list; "
-                         "compare needs the full --json of python -m learner.evaluate --suite")
+        raise ValueError(f"{names[0]} and {names[1]} have no scene label in common "
+                         f"({names[0]}: {', '.join(a['scenes'])}; {names[1]}: "
+                         f"{', '.join(b['scenes'])})")
+    for name, r in zip(names, (a, b), strict=True):
+        for s in scenes:
+            if not r["scenes"][s].get("per_episode"):
+                raise ValueError(f"{name}: scene {s!r} has no per_episode list; compare "
+                                 "needs the full --json of python -m learner.evaluate --suite")
     groups: dict[str, list[str]] = {}
     for s in scenes:
         groups.setdefault(a["scenes"][s].get("group", "core"), []).append(s)
+    regrouped = [s for s in scenes if b["scenes"][s].get("group", "core")
+                 != a["scenes"][s].get("group", "core")]
+    overall = "overall" if not only["a"] and not only["b"] else "overall (common scenes)"
     rows: dict[str, dict[str, Any]] = {}
     sets = [(s, [s]) for s in scenes] + [(f"group {g}", ss) for g, ss in groups.items()
-                                         if len(groups) > 1] + [("overall", scenes)]
+                                         if len(groups) > 1] + [(overall, scenes)]
     for name, ss in sets:
         ea = [a["scenes"][s]["per_episode"] for s in ss]
         eb = [b["scenes"][s]["per_episode"] for s in ss]
         rows[name] = {o: rate_difference(ea, eb, o) for o in RATES}
-    return {"a": a.get("policy"), "b": b.get("policy"), "rows": rows}
+    return {"a": a.get("policy"), "b": b.get("policy"), "rows": rows,
+            "only_a": only["a"], "only_b": only["b"], "regrouped": regrouped}
 
 
 def print_compare(result: dict[str, Any], console: Any = None) -> None:
+    """The rows as a rich table; scenes left out and regrouped scenes as notes below it."""
     from rich.console import Console
     from rich.table import Table
 
     if console is None:
         console = Console()
         if not console.is_terminal:
-            console = Console(width=max(console.width, 132))
+            console = Console(width=max(console.width, 150))
     t = Table(title=f"A = {result['a']}  vs  B = {result['b']}")
-    for c in ("scene", "success A", "success B", "A - B (95 %)", "collision A", "collision B",
-              "A - B (95 %)", "paired"):
+    for c in ("scene", "success A", "success B", "A - B (95 %)", "sign p", "collision A",
+              "collision B", "A - B (95 %)", "sign p", "paired"):
         t.add_column(c, justify="left" if c == "scene" else "right")
 
     def d(x: dict[str, Any]) -> str:
         lo, hi = x["ci95"]
-        mark = "*" if lo > 0 or hi < 0 else " "
-        return f"{100 * x['diff']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]{mark}"
+        return (f"{100 * x['diff']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+                f"{'*' if significant(x) else ' '}")
+
+    def p(x: dict[str, Any]) -> str:
+        return "-" if x["sign_test"] is None else f"{x['sign_test']['p']:.3f}"
 
     kind = "scene"
     for name, r in result["rows"].items():
         s, c = r["success"], r["collision"]
-        now = "group" if name.startswith("group ") else "overall" if name == "overall" \
-            else "scene"
+        now = "group" if name.startswith("group ") else "overall" \
+            if name.startswith("overall") else "scene"
         if now != kind:
             t.add_section()
         kind = now
-        t.add_row(name, f"{100 * s['a']:.1f}", f"{100 * s['b']:.1f}", d(s),
-                  f"{100 * c['a']:.1f}", f"{100 * c['b']:.1f}", d(c),
-                  "yes" if s["paired"] else "no",
-                  style="bold" if name == "overall" else None)
+        pair = {True: "yes", False: "no"}.get(s["paired"], str(s["paired"]))
+        t.add_row(name, f"{100 * s['a']:.1f}", f"{100 * s['b']:.1f}", d(s), p(s),
+                  f"{100 * c['a']:.1f}", f"{100 * c['b']:.1f}", d(c), p(c), pair,
+                  style="bold" if now == "overall" else None)
     console.print(t)
+    console.print("* the 95 % interval excludes 0 and, over paired episodes, the exact sign "
+                  "test has p < 0.05 (per row, not corrected for the number of rows)")
+    for side, what in (("only_a", "only in A"), ("only_b", "only in B")):
+        if result.get(side):
+            console.print(f"scenes {what}, left out: {', '.join(result[side])}")
+    if result.get("regrouped"):
+        console.print(f"scenes in another group in B (A's groups are used): "
+                      f"{', '.join(result['regrouped'])}")
 
 
 def load(path: str) -> dict[str, Any]:
@@ -136,9 +202,16 @@ def load(path: str) -> dict[str, Any]:
         r = json.loads(Path(path).read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not JSON ({e})") from None
-    if not isinstance(r, dict) or not isinstance(r.get("scenes"), dict):
+    if not isinstance(r, dict) or not isinstance(r.get("scenes"), dict) or not r["scenes"]:
         raise ValueError(f"{path}: not a suite result (no 'scenes' table); write one with "
                          "python -m learner.evaluate --suite NAME --json FILE")
+    for label, rep in r["scenes"].items():
+        eps = rep.get("per_episode") if isinstance(rep, dict) else None
+        if not isinstance(eps, list) or not all(
+                isinstance(e, dict) and isinstance(e.get("outcomes"), list) for e in eps):
+            raise ValueError(f"{path}: scene {label!r} has no per_episode list of episodes "
+                             "with 'outcomes'; compare needs the full --json of python -m "
+                             "learner.evaluate --suite (not a periodic validation's)")
     return r
 
 
@@ -152,13 +225,17 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         a, b = (load(x) for x in (args.a, args.b))
-        result = compare(a, b)
+        result = compare(a, b, names=(args.a, args.b))
     except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print_compare(result)
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        try:
+            Path(args.json).write_text(json.dumps(result, indent=1, allow_nan=False))
+        except OSError as e:
+            print(f"error: --json {args.json!r}: {e}", file=sys.stderr)
+            return 2
     return 0
 
 

@@ -380,7 +380,7 @@ def print_suite(result: dict[str, Any], console: Any = None) -> None:
                     f"seed {result['seed']})")
     for c, j in (("scene", "left"), ("group", "left"), ("robots", "right"),
                  ("episodes", "right"), ("robot-eps", "right"), ("success", "right"),
-                 ("95 % interval", "right"), ("collision", "right"), ("timeout", "right"),
+                 ("success 95 %", "right"), ("collision", "right"), ("timeout", "right"),
                  ("extra s", "right"), ("speed", "right"), ("min sep m", "right"),
                  ("wall s", "right")):
         t.add_column(c, justify=j)

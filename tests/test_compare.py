@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from learner.compare import compare, main, paired, rate_difference
+from learner.compare import compare, main, paired, rate_difference, sign_test_p, significant
 from learner.suite import run_suite
 
 SUITE = """
@@ -65,27 +65,63 @@ def test_paired_difference_of_straight_and_orca(results):
     assert same["diff"] == 0.0 and same["ci95"] == [0.0, 0.0]
 
 
+def eps(*words, seed0=0):
+    """per_episode entries, one string of s/c letters per episode, seeds from seed0."""
+    return [{"seed": seed0 + i, "n_robots": len(w), "scene": "x",
+             "outcomes": ["success" if ch == "s" else "collision" for ch in w]}
+            for i, w in enumerate(words)]
+
+
 def test_other_seeds_are_resampled_independently(results):
     _, r = results
     a, b = r["orca"]["scenes"]["circle4"], r["orca_val"]["scenes"]["circle4"]
     assert not paired(a["per_episode"], b["per_episode"])
-    x = rate_difference([a["per_episode"]], [b["per_episode"]])
-    assert x["paired"] is False
-    # Paired on common episodes, the interval of a policy against itself is [0, 0]; on other
-    # episodes the same policy differs only by chance, and the interval says so.
-    assert x["ci95"][0] <= x["diff"] <= x["ci95"][1]
+    assert rate_difference([a["per_episode"]], [b["per_episode"]])["paired"] is False
+    # The same outcomes under other seeds: paired they would cancel exactly; resampled
+    # independently they do not, and the interval shows the episode-to-episode spread.
+    words = ["ssss"] * 6 + ["sscc"] * 4
+    same = rate_difference([eps(*words)], [eps(*words)])
+    other = rate_difference([eps(*words)], [eps(*words, seed0=100)])
+    assert same["paired"] is True and same["ci95"] == [0.0, 0.0]
+    assert other["paired"] is False and other["sign_test"] is None
+    assert other["diff"] == 0.0 and other["ci95"][0] < -0.05 and other["ci95"][1] > 0.05
+    # One paired scene and one not: the pooled row says so.
+    mixed = rate_difference([eps(*words), eps(*words)], [eps(*words), eps(*words, seed0=100)])
+    assert mixed["paired"] == "partly"
 
 
 def test_lumped_against_spread_episodes_interval_is_wide():
-    def eps(*words):
-        return [{"seed": i, "n_robots": len(w),
-                 "outcomes": ["success" if ch == "s" else "collision" for ch in w]}
-                for i, w in enumerate(words)]
     a = eps(*["ssss"] * 15, *["cccc"] * 5)       # 75 %, all-or-nothing episodes
     b = eps(*["sssc"] * 20)                      # 75 %, the same in every episode
     x = rate_difference([a], [b])
     assert x["diff"] == 0.0 and x["paired"] is True
     assert x["ci95"][0] < -0.1 and x["ci95"][1] > 0.1
+
+
+def test_few_discordant_episodes_are_not_marked_however_narrow_the_interval():
+    assert sign_test_p(0, 0) == 1.0
+    assert sign_test_p(5, 0) == pytest.approx(2 / 32)  # 0.0625, as on the suite's crossing
+    assert sign_test_p(3, 3) == 1.0 and sign_test_p(10, 0) < 0.01
+    # B solves all 50 episodes, A loses one robot in 5 of them: the percentile interval
+    # excludes 0, the exact test does not reject, and the row is not marked.
+    a = eps(*["sss"] * 45, *["ssc"] * 5)
+    b = eps(*["sss"] * 50)
+    x = rate_difference([a], [b])
+    assert x["ci95"][1] < 0 and x["sign_test"] == {"a_more": 0, "b_more": 5,
+                                                    "p": pytest.approx(0.0625)}
+    assert not significant(x)
+    y = rate_difference([eps(*["sss"] * 38, *["ccc"] * 12)], [b])
+    assert significant(y) and y["sign_test"]["b_more"] == 12
+
+
+def test_scenes_in_one_file_only_are_listed_and_overall_says_common(results):
+    _, r = results
+    b = {**r["straight"], "scenes": {"square": r["straight"]["scenes"]["square"]}}
+    c = compare(r["orca"], b)
+    assert c["only_a"] == ["circle4"] and c["only_b"] == []
+    assert list(c["rows"]) == ["square", "overall (common scenes)"]
+    with pytest.raises(ValueError, match="new.json and old.json have no scene label"):
+        compare({"scenes": {"x": {}}}, {"scenes": {"y": {}}}, names=("new.json", "old.json"))
 
 
 def test_cli_prints_rows_writes_json_and_refuses_bad_input(results, tmp_path, capsys):
@@ -99,10 +135,12 @@ def test_cli_prints_rows_writes_json_and_refuses_bad_input(results, tmp_path, ca
     bad = tmp_path / "bad.json"
     bad.write_text('{"success_rate": 1.0}')
     assert main([str(bad), str(d / "straight.json")]) == 2
-    assert "not a suite result" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "not a suite result" in err and str(bad) in err
     stripped = json.loads((d / "orca.json").read_text())
     for rep in stripped["scenes"].values():
         rep.pop("per_episode")
     (tmp_path / "s.json").write_text(json.dumps(stripped))
     assert main([str(tmp_path / "s.json"), str(d / "straight.json")]) == 2
-    assert "per_episode" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "per_episode" in err and "s.json" in err and "'square'" in err

@@ -73,6 +73,7 @@ def check_pooled(agg: dict, reports: list[dict]) -> None:
                                                   for r in reports) / n)
     lo, hi = agg["ci95"]["success_rate"]
     assert lo <= agg["success_rate"] <= hi
+    assert agg["ci95"]["success_rate"] == episode_ci95([r["per_episode"] for r in reports])
     steps = sum(r["agent_steps"] for r in reports)
     assert math.isclose(agg["mean_speed"],
                         sum(r["mean_speed"] * r["agent_steps"] for r in reports) / steps)
@@ -124,7 +125,7 @@ def test_episode_bootstrap_interval_resamples_episodes_not_robots():
     # narrows the pooled interval but never moves it outside [min, max] of the scenes.
     lo_s, hi_s = episode_ci95([lumped, episodes_of(*["ssssssssss"] * 40)])
     assert 0.9 - (0.8 - lo_l) / 2 - 1e-9 <= lo_s < 0.9 < hi_s <= 1.0
-    assert episode_ci95([]) != episode_ci95([])  # nan: no robot-episodes
+    assert all(math.isnan(v) for v in episode_ci95([]))  # no robot-episodes
 
 
 def test_orca_suite_counts_only_the_robots_of_each_episode(two):
