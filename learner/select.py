@@ -1,0 +1,151 @@
+"""``python -m learner.select RUN_DIR``: pick the checkpoint to release, on validation seeds.
+
+Training keeps ``checkpoints/best.pt`` by its periodic validation (a few episodes per scene),
+and PPO's latest weights are not always its best; both are noisy picks (``docs/results.md``:
+a 4-episode validation picked a checkpoint with 20 % collisions on the swap). This scores a
+short list of candidates on a suite's **validation split** with more episodes, ranks them by
+a fixed rule and names (or exports) the winner, so the test split stays untouched until the
+pick is made:
+
+- candidates: ``best.pt``, the last ``--last`` numbered checkpoints and ``latest.pt``, one
+  per update (``--candidates`` names files instead);
+- rank: overall success, then the ``core`` group's success (the scenes of the acceptance
+  bar), then fewer collisions, then the later update.
+
+    python -m learner.select runs/default --last 3 --episodes 20
+    python -m learner.select runs/default --export policies/default.pt --json select.json
+    python -m learner.evaluate --policy policies/default.pt --suite standard   # then test it
+
+Each candidate costs one suite evaluation (about 2 minutes per candidate for the standard
+suite at 20 episodes on 2 cores with ``--envs 8``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from learner import checkpoint as ckpt
+from learner.evaluate import EvaluationError, ci
+from learner.suite import run_suite
+
+RULE = "overall success, then core-group success, then fewer collisions, then the later update"
+
+
+def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
+    """``best.pt``, the last ``last`` numbered checkpoints and ``latest.pt`` of a run, one
+    file per update (the numbered name where an update has several), oldest first."""
+    d = Path(run_dir) / "checkpoints"
+    if not d.is_dir():
+        raise EvaluationError(f"{str(run_dir)!r} has no checkpoints/ directory; is it a run "
+                              "directory (python -m learner.main --run-dir ...)?")
+    if isinstance(last, bool) or not isinstance(last, int) or last < 0:
+        raise EvaluationError(f"--last {last!r} is invalid; allowed: an integer >= 0")
+    files = ([d / "best.pt"] if (d / "best.pt").is_file() else []) + \
+        (ckpt.numbered(d)[-last:] if last else []) + \
+        ([d / ckpt.LATEST] if (d / ckpt.LATEST).is_file() else [])
+    by_update: dict[int, Path] = {}
+    for p in files:
+        state = ckpt.load_checkpoint(p)  # CheckpointError names a corrupt file
+        u = int(state["update"])
+        if u not in by_update or by_update[u].name in ("best.pt", ckpt.LATEST):
+            by_update[u] = p
+    if not by_update:
+        raise EvaluationError(f"{str(d)!r} holds no checkpoint to select from")
+    return [by_update[u] for u in sorted(by_update)]
+
+
+def rank_key(result: dict[str, Any]) -> tuple[float, float, float, int]:
+    """The selection rule (:data:`RULE`) as a sort key, larger is better."""
+    o = result["overall"]
+    core = result["groups"].get("core", o)
+    return (round(o["success_rate"], 9), round(core["success_rate"], 9),
+            -round(o["collision_rate"], 9), int(result["checkpoint_update"] or 0))
+
+
+def select(paths: list[str | Path], suite: str = "standard", episodes: int | None = 20,
+           envs: int = 8, progress: Any = None) -> dict[str, Any]:
+    """Score every candidate on ``suite``'s validation split; ``{"pick", "rule", "suite",
+    "split", "candidates": [{"path", "update", "overall", "groups"}, ...]}`` (best first)."""
+    if not paths:
+        raise EvaluationError("select needs at least one candidate checkpoint")
+    rows = []
+    for i, p in enumerate(paths):
+        r = run_suite(str(p), suite, split="validation", episodes=episodes, envs=envs,
+                      details=True)
+        rows.append({"path": str(p), "update": r["checkpoint_update"],
+                     "overall": r["overall"], "groups": r["groups"],
+                     "checkpoint_update": r["checkpoint_update"], "seed": r["seed"]})
+        if progress is not None:
+            progress(i + 1, len(paths))
+    rows.sort(key=rank_key, reverse=True)
+    for r in rows:
+        r.pop("checkpoint_update")
+    return {"pick": rows[0]["path"], "rule": RULE, "suite": suite, "split": "validation",
+            "episodes": episodes, "candidates": rows}
+
+
+def print_select(result: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"candidates on suite {result['suite']} (validation split, "
+                    f"{result['episodes'] or 'suite default'} episodes per scene)")
+    for c in ("", "checkpoint", "update", "success", "success 95 %", "core success",
+              "collision", "timeout"):
+        t.add_column(c, justify="left" if c in ("", "checkpoint") else "right")
+    for i, r in enumerate(result["candidates"]):
+        o = r["overall"]
+        core = r["groups"].get("core", o)
+        t.add_row("pick" if i == 0 else "", Path(r["path"]).name, str(r["update"]),
+                  f"{o['success_rate']:.3f}", ci(o, "success_rate"),
+                  f"{core['success_rate']:.3f}", f"{o['collision_rate']:.3f}",
+                  f"{o['timeout_rate']:.3f}", style="bold" if i == 0 else None)
+    console = Console()
+    console.print(t)
+    console.print(f"rule: {result['rule']}\npick: {result['pick']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m learner.select",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", nargs="?", help="the run directory to pick from")
+    p.add_argument("--candidates", nargs="+", metavar="CKPT",
+                   help="checkpoint files to choose among instead of a run's")
+    p.add_argument("--last", type=int, default=3,
+                   help="numbered checkpoints from the end of the run (default 3)")
+    p.add_argument("--suite", default="standard", help="suite name or TOML (default standard)")
+    p.add_argument("--episodes", type=int, default=20,
+                   help="episodes per scene (default 20; 0 = each scene's own)")
+    p.add_argument("--envs", type=int, default=8, help="envs stepped together (default 8)")
+    p.add_argument("--json", help="write every candidate's scores and the pick")
+    p.add_argument("--export", metavar="OUT", help="export the pick (python -m "
+                   "learner.export), e.g. policies/default.pt")
+    args = p.parse_args(argv)
+    if (args.run_dir is None) == (args.candidates is None):
+        p.error("give a run directory or --candidates, not both")
+    try:
+        paths = [Path(c) for c in args.candidates] if args.candidates else \
+            candidates(args.run_dir, args.last)
+        missing = [str(c) for c in paths if not c.is_file()]
+        if missing:
+            raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")
+        result = select(paths, args.suite, args.episodes or None, args.envs)
+    except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print_select(result)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    if args.export:
+        from learner.export import export
+
+        print(f"wrote {export(result['pick'], args.export)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
