@@ -33,6 +33,26 @@ class DepthSpec:
     min_range_m: float = C.DEPTH_MIN_RANGE_M
     max_range_m: float = C.DEPTH_MAX_RANGE_M
     history: int = C.DEPTH_HISTORY
+    views: int = 1
+    """Pinhole cameras side by side that tile ``hfov_deg`` (a rig of several depth cameras on
+    one robot, each turned by its share of the view): each covers ``hfov_deg / views`` over
+    ``width / views`` columns, the leftmost columns the leftmost camera; 1 = one camera. Each
+    view's depth is along its own axis, as each camera measures it."""
+
+    @property
+    def view_width(self) -> int:
+        """Columns of one view."""
+        return self.width // self.views
+
+    @property
+    def view_hfov_deg(self) -> float:
+        """Horizontal field of view of one view."""
+        return self.hfov_deg / self.views
+
+    def view_yaws_deg(self) -> list[float]:
+        """Each view's yaw from the robot's heading, left (counter-clockwise) positive, in
+        column order (leftmost view first)."""
+        return [((self.views - 1) / 2.0 - v) * self.view_hfov_deg for v in range(self.views)]
 
 
 @dataclass(frozen=True)
@@ -61,6 +81,7 @@ class CameraConfig(DepthSpec):
             ("height", self.height, 8, 1024),
             ("history", self.history, 1, 64),
             ("render_scale", self.render_scale, 1, 16),
+            ("views", self.views, 1, 4),
         ]
         for name, v, lo, hi in checks:
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -72,8 +93,13 @@ class CameraConfig(DepthSpec):
                 f"camera renders {rw}x{rh} px (width x render_scale, height x render_scale = "
                 f"{self.width}x{self.height} x {self.render_scale}); allowed at most "
                 f"{MAX_RENDER_SIDE_PX} px per side")
-        if not 10.0 <= self.hfov_deg <= 170.0:
-            raise ValueError(f"camera.hfov_deg={self.hfov_deg!r} is out of range; allowed 10..170")
+        if self.width % self.views:
+            raise ValueError(f"camera.width={self.width!r} does not split into views="
+                             f"{self.views!r} equal views; allowed: a multiple of views")
+        if not isinstance(self.hfov_deg, int | float) or not \
+                10.0 <= self.hfov_deg / self.views <= 170.0 or self.hfov_deg > 360.0:
+            raise ValueError(f"camera.hfov_deg={self.hfov_deg!r} is out of range; allowed "
+                             f"10..170 per view (views={self.views}), at most 360 in all")
         if not 0.01 <= self.min_range_m < self.max_range_m <= 60.0:
             raise ValueError(
                 f"camera range min_range_m={self.min_range_m!r}, max_range_m="
@@ -94,7 +120,8 @@ class CameraConfig(DepthSpec):
 
     @property
     def render_width(self) -> int:
-        return self.width * self.render_scale
+        """Rendered columns of one view."""
+        return self.view_width * self.render_scale
 
     @property
     def render_height(self) -> int:
@@ -127,12 +154,18 @@ def tile_grid(n: int, w: int, h: int, max_w: int = 4096) -> tuple[int, int]:
 
 
 class DepthCameras:
-    """Renders the depth cameras ``camera_ids`` of ``model`` into uint16 millimetres."""
+    """Renders the depth cameras ``camera_ids`` of ``model`` into uint16 millimetres.
+
+    With ``cfg.views > 1`` the ids are robot-major, ``views`` per robot in column order, and
+    robot ``k``'s views fill the column blocks of its image ``out[k]``."""
 
     def __init__(self, model: mujoco.MjModel, camera_ids: list[int], cfg: CameraConfig):
         self._model = model
         self._cfg = cfg
         self._ids = list(camera_ids)
+        if len(self._ids) % cfg.views:
+            raise ValueError(f"{len(self._ids)} camera ids do not split into views={cfg.views} "
+                             "per robot")
         n = len(self._ids)
         rw, rh = cfg.render_width, cfg.render_height
         self._cols, rows = tile_grid(n, rw, rh)
@@ -179,21 +212,25 @@ class DepthCameras:
 
     @property
     def n(self) -> int:
-        return len(self._ids)
+        """Robots (images) rendered: camera ids / views."""
+        return len(self._ids) // self._cfg.views
 
     def render_mm(self, data: mujoco.MjData, out: np.ndarray | None = None,
                   which: np.ndarray | None = None) -> np.ndarray:
         """Render the cameras selected by the bool mask ``which`` (default all) into ``out``,
         (n, height, width) uint16 millimetres; rows not selected are left as they were."""
         cfg = self._cfg
-        n, rw, rh = self.n, cfg.render_width, cfg.render_height
+        n, rw, rh, v, w = self.n, cfg.render_width, cfg.render_height, cfg.views, cfg.view_width
         if out is None:
             out = np.empty((n, cfg.height, cfg.width), dtype=np.uint16)
         gl.context()
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
-        ks = range(n) if which is None else np.flatnonzero(which).tolist()
-        if not len(ks):
+        robots = range(n) if which is None else np.flatnonzero(which).tolist()
+        if not len(robots):
             return out
+        # camera k = robot k // v, view k % v: columns (k % v) * w .. + w of out[k // v]
+        ks = [r * v + j for r in robots for j in range(v)]
+        tiles = [out[k // v, :, (k % v) * w:(k % v + 1) * w] for k in range(len(self._ids))]
         m = self._model
         # Depth needs no lighting; switching it off saves about a third of llvmpipe's time.
         headlight, lights = m.vis.headlight.active, m.light_active.copy()
@@ -210,7 +247,7 @@ class DepthCameras:
                 else:
                     mujoco.mjr_render(self._rects[0], self._scene, self._con)
                     mujoco.mjr_readPixels(None, self._one, self._rects[0], self._con)
-                    self._finish(self._one, out[k])
+                    self._finish(self._one, tiles[k])
             if self._tiled:
                 mujoco.mjr_readPixels(None, self._zbuf, self._full, self._con)
         finally:
@@ -219,7 +256,7 @@ class DepthCameras:
         if self._tiled:
             for k in ks:
                 x0, y0 = (k % self._cols) * rw, (k // self._cols) * rh
-                self._finish(self._zbuf[y0:y0 + rh, x0:x0 + rw], out[k])
+                self._finish(self._zbuf[y0:y0 + rh, x0:x0 + rw], tiles[k])
         return out
 
     def _finish(self, zbuf: np.ndarray, out: np.ndarray) -> None:
@@ -231,7 +268,7 @@ class DepthCameras:
         depth = self._d / (z + self._c)
         np.clip(depth, cfg.min_range_m, cfg.max_range_m, out=depth)
         if s > 1:  # the paper's path: render large, average blocks of s x s pixels
-            depth = depth.reshape(cfg.height, s, cfg.width, s).mean(axis=(1, 3))
+            depth = depth.reshape(cfg.height, s, cfg.view_width, s).mean(axis=(1, 3))
         np.rint(depth * _MM_PER_M, out=out, casting="unsafe")
 
     def close(self) -> None:

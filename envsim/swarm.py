@@ -185,13 +185,13 @@ class SwarmEnv:
         """Build the MuJoCo model of ``spec``'s arena and obstacles with ``n_agents`` robots."""
         cam = self.config.camera
         self.spec: ScenarioSpec = spec
-        cols, rows = tile_grid(self.n_agents, cam.render_width, cam.render_height)
+        cols, rows = tile_grid(self.n_agents * cam.views, cam.render_width, cam.render_height)
         xml = build_mjcf(
             spec, hfov_deg=cam.hfov_deg, width=cam.width, height=cam.height,
             near_m=cam.near_m, far_m=cam.far_m,
             offscreen_width=max(cols * cam.render_width, TOP_VIEW_PX),
             offscreen_height=max(rows * cam.render_height, TOP_VIEW_PX),
-            timestep_s=self.dt / self.config.substeps, n_bodies=self.n_agents)
+            timestep_s=self.dt / self.config.substeps, n_bodies=self.n_agents, views=cam.views)
         self.mjcf = xml
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -203,7 +203,9 @@ class SwarmEnv:
                                for a in self.agents])
         self._geom_to_agent = np.full(m.ngeom, -1, dtype=np.int64)
         self._geom_to_agent[self._geom] = np.arange(self.n_agents)
-        self._cam_ids = [mujoco.mj_name2id(m, obj.mjOBJ_CAMERA, f"{a}/depth") for a in self.agents]
+        names = ["depth"] if cam.views == 1 else [f"depth{v}" for v in range(cam.views)]
+        self._cam_ids = [mujoco.mj_name2id(m, obj.mjOBJ_CAMERA, f"{a}/{c}")
+                         for a in self.agents for c in names]  # robot-major, see DepthCameras
         self._cam_pose0 = (m.cam_pos[self._cam_ids].copy(), m.cam_quat[self._cam_ids].copy())
         self._goal_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{a}/goal") for a in self.agents]
 

@@ -57,6 +57,7 @@ def build_mjcf(
     offscreen_height: int,
     timestep_s: float,
     n_bodies: int | None = None,
+    views: int = 1,
 ) -> str:
     """Return the MJCF text for ``spec`` with cameras of the given intrinsics.
 
@@ -64,12 +65,16 @@ def build_mjcf(
     model extent, which we pin with ``statistic/extent`` so the planes are exact).
     ``n_bodies`` robot bodies are built (default: the scene's robots); a scene mix builds the
     most robots any of its scenes has and parks the unused ones outside the arena.
+    ``views`` cameras per robot tile ``hfov_deg`` over ``width`` columns (see
+    ``envsim.DepthSpec.views``): ``robot_i/depth`` when 1, else ``robot_i/depth0`` (the
+    leftmost) .. ``robot_i/depth{views-1}``, all at the same point, each turned by its yaw.
     """
     half = spec.arena_side_m / 2.0
     t = C.WALL_THICKNESS_M
     wh = C.WALL_HEIGHT_M / 2.0
     extent = spec.arena_side_m
-    fovy = C.vertical_fov_deg(hfov_deg, width, height)
+    fovy = C.vertical_fov_deg(hfov_deg / views, width // views, height)
+    yaws = [math.radians(((views - 1) / 2.0 - v) * hfov_deg / views) for v in range(views)]
     lines = [
         f'<mujoco model="depthswarm_{spec.name}">',
         '  <compiler angle="radian" autolimits="true"/>',
@@ -129,11 +134,19 @@ def build_mjcf(
             f'pos="0 0 {rh + 0.001:.6g}" contype="1" conaffinity="1" rgba="{ROBOT_RGBA}"/>',
             f'      <site name="{a}/front" type="box" pos="{C.ROBOT_RADIUS_M * 0.7:.6g} 0 '
             f'{C.ROBOT_HEIGHT_M + 0.002:.6g}" size="0.05 0.02 0.002" group="4" rgba="1 1 1 1"/>',
-            # The camera looks along its -z with +y up: -z = body +x (forward), +y = world +z.
-            f'      <camera name="{a}/depth" pos="{C.CAMERA_FORWARD_M:.6g} 0 '
-            f'{C.CAMERA_HEIGHT_M:.6g}" xyaxes="0 -1 0 0 0 1" fovy="{fovy:.9g}"/>',
-            "    </body>",
         ]
+        for v, yaw in enumerate(yaws):
+            # The camera looks along its -z with +y up: -z = body +x (forward) turned by yaw
+            # (left positive), +x = image right = (sin yaw, -cos yaw, 0), +y = world +z.
+            name = f"{a}/depth" if views == 1 else f"{a}/depth{v}"
+            # Each camera sits CAMERA_FORWARD_M out along its own axis, so view v is the one
+            # camera of a robot turned by its yaw.
+            fx, fy = C.CAMERA_FORWARD_M * math.cos(yaw), C.CAMERA_FORWARD_M * math.sin(yaw)
+            lines.append(
+                f'      <camera name="{name}" pos="{fx:.9g} {fy:.9g} '
+                f'{C.CAMERA_HEIGHT_M:.6g}" xyaxes="{math.sin(yaw):.9g} {-math.cos(yaw):.9g} 0 '
+                f'0 0 1" fovy="{fovy:.9g}"/>')
+        lines.append("    </body>")
     top_h = 2 * (half + t)
     lines += [
         f'    <camera name="top" pos="0 0 {extent + 5:.6g}" xyaxes="1 0 0 0 1 0" '

@@ -81,6 +81,12 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
 
     env = E._env_config(pol.train_config, max_steps=1)
     cam, net = env.camera, pol.net
+    if cam.views > 1:
+        raise ckpt.CheckpointError(
+            f"{source}: the policy sees {cam.views} camera views side by side (camera.views = "
+            f"{cam.views}, {cam.view_hfov_deg:g} deg each); the robot runtime takes one pinhole "
+            "sensor, so ONNX export of a multi-view policy is not supported yet (the torch "
+            "checkpoint evaluates and fine-tunes as usual)")
     source = Path(source)
     digest = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else ""
     return {
