@@ -29,7 +29,7 @@ from learner.config import DEFAULT_CAMERA  # noqa: E402
 RIGS = {
     "150 deg, 160x40": {"width": 160, "height": 40, "hfov_deg": 150.0},
     "2 x 100 deg, 2 x 80x40": {"width": 160, "height": 40, "hfov_deg": 200.0, "views": 2},
-    "3 x 90 deg, 3 x 60x40": {"width": 180, "height": 40, "hfov_deg": 270.0, "views": 3},
+    "3 x 60 deg, 3 x 60x40": {"width": 180, "height": 40, "hfov_deg": 180.0, "views": 3},
 }
 SCENES = ("generalist_crowds", "circle")
 

@@ -12,6 +12,7 @@ single ``mjr_readPixels``: one scene update, one read, ``n`` draws.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -21,6 +22,7 @@ from envsim import constants as C
 from envsim import gl, world
 
 MAX_RENDER_SIDE_PX = 4096  # per camera: one 4096x4096 render is 64 MiB of depth
+MAX_RIG_HFOV_DEG = 200.0  # a rig's views share one centre on the front of the body
 
 
 @dataclass(frozen=True)
@@ -35,9 +37,10 @@ class DepthSpec:
     history: int = C.DEPTH_HISTORY
     views: int = 1
     """Pinhole cameras side by side that tile ``hfov_deg`` (a rig of several depth cameras on
-    one robot, each turned by its share of the view): each covers ``hfov_deg / views`` over
-    ``width / views`` columns, the leftmost columns the leftmost camera; 1 = one camera. Each
-    view's depth is along its own axis, as each camera measures it."""
+    one robot, at one optical centre, each turned by its share of the view): each covers
+    ``hfov_deg / views`` over ``width / views`` columns, the leftmost columns the leftmost
+    camera; 1 = one camera. Each view's depth is along its own axis, as each camera measures
+    it; a rig spans at most ``MAX_RIG_HFOV_DEG`` (beyond, the robot's own body is in view)."""
 
     @property
     def view_width(self) -> int:
@@ -96,10 +99,13 @@ class CameraConfig(DepthSpec):
         if self.width % self.views:
             raise ValueError(f"camera.width={self.width!r} does not split into views="
                              f"{self.views!r} equal views; allowed: a multiple of views")
-        if not isinstance(self.hfov_deg, int | float) or not \
-                10.0 <= self.hfov_deg / self.views <= 170.0 or self.hfov_deg > 360.0:
+        if isinstance(self.hfov_deg, bool) or not isinstance(self.hfov_deg, numbers.Real) or \
+                not 10.0 <= self.hfov_deg / self.views <= 170.0 or \
+                (self.views > 1 and self.hfov_deg > MAX_RIG_HFOV_DEG):
             raise ValueError(f"camera.hfov_deg={self.hfov_deg!r} is out of range; allowed "
-                             f"10..170 per view (views={self.views}), at most 360 in all")
+                             f"10..170 per view (views={self.views}), at most "
+                             f"{MAX_RIG_HFOV_DEG:g} in all for a rig (its cameras sit on the "
+                             "front of the body, which fills the view beyond +-100 degrees)")
         if not 0.01 <= self.min_range_m < self.max_range_m <= 60.0:
             raise ValueError(
                 f"camera range min_range_m={self.min_range_m!r}, max_range_m="

@@ -55,19 +55,22 @@ class SensorModel:
 
     def jitter_cameras(self, model: mujoco.MjModel, cam_ids: list[int],
                        nominal: tuple[np.ndarray, np.ndarray]) -> None:
-        """Draw every camera's height and pitch for a new episode."""
+        """Draw every robot's camera height and pitch for a new episode (``cam_ids`` robot-
+        major; the ``camera.views`` cameras of one rig move together, as one mount)."""
         h, p = self.cam.height_jitter_m, self.cam.pitch_jitter_deg
         if h <= 0 and p <= 0:
             return
         pos0, quat0 = nominal
-        n = len(cam_ids)
+        v = self.cam.views
+        n = len(cam_ids) // v
         dz = self._rng.uniform(-h, h, n) if h > 0 else np.zeros(n)
         pitch = np.radians(self._rng.uniform(-p, p, n)) if p > 0 else np.zeros(n)
+        dz, pitch = np.repeat(dz, v), np.repeat(pitch, v)
         q = np.empty(4)
         for k, cid in enumerate(cam_ids):
             model.cam_pos[cid] = pos0[k]
             model.cam_pos[cid, 2] += dz[k]
-            # The camera's own x axis is horizontal (body -y): turning about it is pitch.
+            # The camera's own x axis (image right) is horizontal: turning about it is pitch.
             half = pitch[k] / 2.0
             mujoco.mju_mulQuat(q, quat0[k], np.array([math.cos(half), math.sin(half), 0, 0]))
             model.cam_quat[cid] = q

@@ -5,8 +5,8 @@ element is named, so code looks things up by name, never by index:
 
 - ``floor``, ``wall_east`` / ``wall_north`` / ``wall_west`` / ``wall_south``, ``obstacle_<i>``;
 - per robot ``robot_<i>``: body ``robot_<i>``, joints ``robot_<i>/x``, ``robot_<i>/y``,
-  ``robot_<i>/yaw``, geom ``robot_<i>/body``, camera ``robot_<i>/depth``, goal marker site
-  ``robot_<i>/goal``;
+  ``robot_<i>/yaw``, geom ``robot_<i>/body``, camera ``robot_<i>/depth`` (a rig of
+  ``camera.views`` > 1: ``robot_<i>/depth0`` ..), goal marker site ``robot_<i>/goal``;
 - camera ``top`` (orthographic, looking down on the arena) for :meth:`SwarmEnv.render`.
 
 Robots are kinematic: the env writes their planar pose into ``qpos`` and asks MuJoCo for
@@ -67,7 +67,8 @@ def build_mjcf(
     most robots any of its scenes has and parks the unused ones outside the arena.
     ``views`` cameras per robot tile ``hfov_deg`` over ``width`` columns (see
     ``envsim.DepthSpec.views``): ``robot_i/depth`` when 1, else ``robot_i/depth0`` (the
-    leftmost) .. ``robot_i/depth{views-1}``, all at the same point, each turned by its yaw.
+    leftmost) .. ``robot_i/depth{views-1}``, all at one optical centre, each turned by its
+    yaw.
     """
     half = spec.arena_side_m / 2.0
     t = C.WALL_THICKNESS_M
@@ -139,11 +140,11 @@ def build_mjcf(
             # The camera looks along its -z with +y up: -z = body +x (forward) turned by yaw
             # (left positive), +x = image right = (sin yaw, -cos yaw, 0), +y = world +z.
             name = f"{a}/depth" if views == 1 else f"{a}/depth{v}"
-            # Each camera sits CAMERA_FORWARD_M out along its own axis, so view v is the one
-            # camera of a robot turned by its yaw.
-            fx, fy = C.CAMERA_FORWARD_M * math.cos(yaw), C.CAMERA_FORWARD_M * math.sin(yaw)
+            # All views share one optical centre on the front of the body, so they meet
+            # along one ray (cameras set out along their own axes would leave a blind lane
+            # between two views, 0.28 m wide for 100-degree views, straight ahead for 2).
             lines.append(
-                f'      <camera name="{name}" pos="{fx:.9g} {fy:.9g} '
+                f'      <camera name="{name}" pos="{C.CAMERA_FORWARD_M:.6g} 0 '
                 f'{C.CAMERA_HEIGHT_M:.6g}" xyaxes="{math.sin(yaw):.9g} {-math.cos(yaw):.9g} 0 '
                 f'0 0 1" fovy="{fovy:.9g}"/>')
         lines.append("    </body>")

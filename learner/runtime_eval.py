@@ -82,7 +82,7 @@ class RuntimeController:
         s = sensor or Sensor(c.width, c.height, c.hfov_deg)
         self.sensor = s
         self.cfg = replace(camera, width=s.width, height=s.height, hfov_deg=s.hfov_deg,
-                           render_scale=1, height_jitter_m=0.0, pitch_jitter_deg=0.0)
+                           views=1, render_scale=1, height_jitter_m=0.0, pitch_jitter_deg=0.0)
         self.proto = runtime.Policy(model, runtime.Camera.from_fov(s.width, s.height,
                                                                    s.hfov_deg),
                                     **policy_kwargs)
