@@ -105,6 +105,8 @@ def print_select(result: dict[str, Any]) -> None:
                   f"{core['success_rate']:.3f}", f"{o['collision_rate']:.3f}",
                   f"{o['timeout_rate']:.3f}", style="bold" if i == 0 else None)
     console = Console()
+    if not console.is_terminal:  # a pipe or a file: no need to squeeze into 80 columns
+        console = Console(width=max(console.width, 120))
     console.print(t)
     console.print(f"rule: {result['rule']}\npick: {result['pick']}")
 
