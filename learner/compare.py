@@ -32,15 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from learner.evaluate import CI_RESAMPLES
+from learner.evaluate import CI_RESAMPLES, episode_counts
 
 RATES = ("success", "collision")
-
-
-def _counts(eps: list[dict[str, Any]], outcome: str) -> tuple[np.ndarray, np.ndarray]:
-    n = np.array([len(e["outcomes"]) for e in eps], dtype=np.float64)
-    k = np.array([sum(o == outcome for o in e["outcomes"]) for e in eps], dtype=np.float64)
-    return k, n
 
 
 def paired(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
@@ -84,8 +78,8 @@ def rate_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]]
     for ea, eb, pair in zip(a, b, pairs, strict=True):
         if not ea or not eb:
             continue
-        ka, na = _counts(ea, outcome)
-        kb, nb = _counts(eb, outcome)
+        ka, na = episode_counts(ea, outcome)
+        kb, nb = episode_counts(eb, outcome)
         ia = rng.integers(0, na.size, (resamples, na.size))
         ib = ia if pair else rng.integers(0, nb.size, (resamples, nb.size))
         for side, k, n, i in (("a", ka, na, ia), ("b", kb, nb, ib)):

@@ -491,6 +491,16 @@ def _mean(x: Any) -> float | None:
 CI_RESAMPLES = 2000
 
 
+def episode_counts(per_episode: list[dict[str, Any]], outcome: str
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``(k, n)`` per episode of a report's ``per_episode`` list: the robots with ``outcome``
+    and the robots in the episode, float64."""
+    n = np.array([len(e["outcomes"]) for e in per_episode], dtype=np.float64)
+    k = np.array([sum(o == outcome for o in e["outcomes"]) for e in per_episode],
+                 dtype=np.float64)
+    return k, n
+
+
 def episode_ci95(per_episode: list[dict[str, Any]] | list[list[dict[str, Any]]],
                  outcome: str = "success", resamples: int = CI_RESAMPLES,
                  seed: int = 0) -> list[float]:
@@ -509,9 +519,7 @@ def episode_ci95(per_episode: list[dict[str, Any]] | list[list[dict[str, Any]]],
     for eps in strata:
         if not eps:
             continue
-        n = np.array([len(e["outcomes"]) for e in eps], dtype=np.float64)
-        k = np.array([sum(o == outcome for o in e["outcomes"]) for e in eps],
-                     dtype=np.float64)
+        k, n = episode_counts(eps, outcome)
         idx = rng.integers(0, n.size, (resamples, n.size))
         k_sum += k[idx].sum(1)
         n_sum += n[idx].sum(1)
