@@ -81,16 +81,11 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
 
     env = E._env_config(pol.train_config, max_steps=1)
     cam, net = env.camera, pol.net
-    if cam.views > 1:
-        raise ckpt.CheckpointError(
-            f"{source}: the policy sees {cam.views} camera views side by side (camera.views = "
-            f"{cam.views}, {cam.view_hfov_deg:g} deg each); the robot runtime takes one pinhole "
-            "sensor, so ONNX export of a multi-view policy is not supported yet (the torch "
-            "checkpoint evaluates and fine-tunes as usual)")
     source = Path(source)
     digest = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else ""
     return {
-        "format": RC.FORMAT, "format_version": RC.FORMAT_VERSION,
+        # one camera stays version 1, which runtimes from before rigs read
+        "format": RC.FORMAT, "format_version": RC.FORMAT_VERSION if cam.views > 1 else 1,
         "inputs": {"depth_m": ["batch", net.history, net.height, net.width],
                    "velocity": ["batch", 2], "goal": ["batch", 2]},
         "outputs": list(RC.OUTPUT_NAMES),
@@ -103,12 +98,15 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
             "action": "the Gaussian's mean [linear m/s, angular rad/s] (deterministic action)",
             "log_std": "the Gaussian's log standard deviation per action dimension"},
         "depth": {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg,
-                  "vfov_deg": EC.vertical_fov_deg(cam.hfov_deg, cam.width, cam.height),
+                  "vfov_deg": EC.vertical_fov_deg(cam.view_hfov_deg, cam.view_width,
+                                                  cam.height),
                   "min_range_m": cam.min_range_m, "max_range_m": cam.max_range_m,
                   "history": cam.history, "quantum_m": 0.001, "render_scale": cam.render_scale,
                   "no_return": "max_range_m", "order": "oldest first, newest last",
                   "training_noise": {k: getattr(cam, k) for k in (
-                      "noise_scale", "dropout", "height_jitter_m", "pitch_jitter_deg")}},
+                      "noise_scale", "dropout", "height_jitter_m", "pitch_jitter_deg")},
+                  **({"views": cam.views, "view_hfov_deg": cam.view_hfov_deg,
+                      "view_yaws_deg": cam.view_yaws_deg()} if cam.views > 1 else {})},
         "scaling": {"depth_divisor_m": net.max_range_m,
                     "velocity_divisor": [P.LINEAR_MAX, P.ANGULAR_MAX],
                     "goal_scale_m": P.GOAL_SCALE_M, "goal_bearing": "sin, cos",

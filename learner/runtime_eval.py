@@ -11,7 +11,9 @@ with the robots' cameras (``"<agent>/depth"``) on a copy of the env's model whos
 view and framebuffer are the sensor's: ``--sensor 640x480@57`` renders a Kinect-v1-like
 640x480 frame at 57 degrees HFOV (square pixels), which the runtime crops or pads to the
 policy's view and resamples. Without ``--sensor`` it renders the policy's own camera (80x64
-at 60 degrees), the frames the env itself observes. Frames are clipped to the policy's range
+at 60 degrees), the frames the env itself observes. A rig policy (``camera.views`` > 1) gets
+one frame per view from the rig's cameras (``"<agent>/depth0"`` ..), each of the sensor's
+geometry when ``--sensor`` is given (a sensor per view). Frames are clipped to the policy's range
 and quantised to millimetres by envsim's renderer; when the training camera had noise
 (``noise_scale``, ``dropout``), envsim's sensor model adds it to these frames too.
 """
@@ -79,12 +81,12 @@ class RuntimeController:
         import runtime
 
         c = model.contract
-        s = sensor or Sensor(c.width, c.height, c.hfov_deg)
-        self.sensor = s
+        s = sensor or Sensor(c.view_width, c.height, c.view_hfov_deg)
+        self.sensor, self.views = s, c.views
         self.cfg = replace(camera, width=s.width, height=s.height, hfov_deg=s.hfov_deg,
                            views=1, render_scale=1, height_jitter_m=0.0, pitch_jitter_deg=0.0)
-        self.proto = runtime.Policy(model, runtime.Camera.from_fov(s.width, s.height,
-                                                                   s.hfov_deg),
+        cam = runtime.Camera.from_fov(s.width, s.height, s.hfov_deg)
+        self.proto = runtime.Policy(model, cam if c.views == 1 else [cam] * c.views,
                                     **policy_kwargs)
         self.policies: list[Any] = []
         self._model_of: Any = None  # the env model the render copy was made from
@@ -100,8 +102,9 @@ class RuntimeController:
             m = copy.deepcopy(env.model)
             fovy = EC.vertical_fov_deg(self.cfg.hfov_deg, self.cfg.width,
                                                      self.cfg.height)
-            ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, f"{a}/depth")
-                   for a in env.agents]
+            names = ["depth"] if self.views == 1 else [f"depth{v}" for v in range(self.views)]
+            ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, f"{a}/{n}")
+                   for a in env.agents for n in names]  # robot-major, views in column order
             m.cam_fovy[ids] = fovy
             cols, rows = tile_grid(len(ids), self.cfg.width, self.cfg.height)
             m.vis.global_.offwidth = max(m.vis.global_.offwidth, cols * self.cfg.width)
@@ -110,7 +113,8 @@ class RuntimeController:
             self._m = m
             self._model_of = env.model
         self.policies = [self.proto.spawn() for _ in range(env.n_agents)]
-        self._frames = np.zeros((env.n_agents, self.cfg.height, self.cfg.width), np.uint16)
+        self._frames = np.zeros((env.n_agents * self.views, self.cfg.height, self.cfg.width),
+                                np.uint16)
         self._t = 0.0
 
     def act(self, env: envsim.SwarmEnv) -> np.ndarray:
@@ -120,13 +124,16 @@ class RuntimeController:
         mujoco.mj_camlight(env.model, env.data)
         # which robots are drawn (parked ones are not) changes with the episode's robot count
         self._m.geom_group[:] = env.model.geom_group
-        self._cams.render_mm(env.data, out=self._frames, which=alive)
+        seen = np.repeat(alive, self.views)  # each robot's views
+        self._cams.render_mm(env.data, out=self._frames, which=seen)
         if self._noise is not None:
-            self._noise.corrupt(self._frames, alive)
+            self._noise.corrupt(self._frames, seen)
         poses, targets = env.poses(), env.targets()  # targets: goals, or a planner's waypoints
         actions = np.zeros((env.n_agents, 2), dtype=np.float32)
         for i in np.flatnonzero(alive):
-            cmd = self.policies[i].act(self._frames[i], None, targets[i], pose=poses[i],
+            v = self.views
+            frame = self._frames[i] if v == 1 else list(self._frames[i * v:(i + 1) * v])
+            cmd = self.policies[i].act(frame, None, targets[i], pose=poses[i],
                                        stamp_s=self._t, now_s=self._t)
             actions[i] = cmd
         self._t += env.dt

@@ -11,7 +11,8 @@
 The contract (``docs/contracts.md`` has an example)::
 
     depth:   width, height, hfov_deg, vfov_deg, min_range_m, max_range_m, history,
-             quantum_m, render_scale, no_return ("max_range_m"), order ("oldest first")
+             quantum_m, render_scale, no_return ("max_range_m"), order ("oldest first");
+             a rig (format version 2): views, view_hfov_deg, view_yaws_deg
     inputs:  {"depth_m": [batch, history, height, width], "velocity": [batch, 2],
               "goal": [batch, 2]}          float32; velocity = previous [m/s, rad/s],
                                            goal = [distance m, bearing rad] in the robot frame
@@ -23,6 +24,14 @@ The contract (``docs/contracts.md`` has an example)::
     policy:  encoder ("stacked" | "per_frame"), frame_features, learn_std
     source:  checkpoint, update, agent_steps, sha256
     camera_mount: height_m, forward_m
+
+A policy trained with a rig of cameras (``env.camera.views`` > 1: ``views`` pinhole cameras at
+one optical centre, each ``hfov_deg / views`` wide over ``width / views`` columns, side by
+side in one image, the leftmost view in the leftmost columns) carries ``depth.views``,
+``depth.view_hfov_deg`` and ``depth.view_yaws_deg`` (each view's yaw from the robot's heading,
+counter-clockwise positive, in column order) and ``format_version`` 2; ``hfov_deg`` is then
+the whole rig's and ``vfov_deg`` each view's. A one-camera export stays version 1, so a
+runtime from before rigs reads it, and refuses a rig rather than misread it.
 
 This module is numpy-free and reads the JSON only; :mod:`runtime.policy` gets the metadata
 from onnxruntime.
@@ -36,7 +45,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 FORMAT = "depthswarm.policy.onnx"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READS_VERSIONS = (1, 2)  # 1: one camera; 2 adds depth.views (a rig)
+MAX_VIEWS = 4
 KEY_FORMAT = "depthswarm.format"
 KEY_CONTRACT = "depthswarm.contract"
 KEY_CONFIG = "depthswarm.config_toml"
@@ -68,16 +79,31 @@ class Contract:
     render_scale: int = 1
     source_checkpoint: str = ""
     source_update: int | None = None
+    views: int = 1
+    """Cameras of the rig, side by side in the image (1: one pinhole)."""
+    view_yaws_deg: tuple[float, ...] = (0.0,)
+    """Each view's yaw from the heading (counter-clockwise), in column order."""
     goal_input: str = "goal"
     """What to pass as ``goal``: the goal itself, or (``"waypoint"``) the next waypoint of a
     global planner's path round the mapped walls and obstacles, as the policy trained."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
+    def view_width(self) -> int:
+        """Columns of one view (the whole width for one camera)."""
+        return self.width // self.views
+
+    @property
+    def view_hfov_deg(self) -> float:
+        """Horizontal field of view of one view's pinhole."""
+        return self.hfov_deg / self.views
+
+    @property
     def vfov_deg(self) -> float:
-        """Vertical field of view of the policy's pinhole camera (square pixels)."""
-        half = math.radians(self.hfov_deg) / 2.0
-        return math.degrees(2.0 * math.atan(math.tan(half) * self.height / self.width))
+        """Vertical field of view of the policy's pinhole camera, or of each view of a rig
+        (square pixels)."""
+        half = math.radians(self.view_hfov_deg) / 2.0
+        return math.degrees(2.0 * math.atan(math.tan(half) * self.height / self.view_width))
 
     @property
     def min_range_mm(self) -> int:
@@ -124,13 +150,32 @@ class Contract:
         if not isinstance(raw, dict):
             raise ContractError(f"{source}: the contract must be a JSON object")
         version = raw.get("format_version")
-        if version != FORMAT_VERSION:
+        if isinstance(version, bool) or version not in READS_VERSIONS:
             raise ContractError(f"{source}: contract format_version {version!r}; this runtime "
-                                f"reads {FORMAT_VERSION}")
+                                f"reads {' and '.join(map(str, READS_VERSIONS))}")
         num = (int, float)
         width = get("depth.width", int, 8, 4096)
         height = get("depth.height", int, 8, 4096)
-        hfov = float(get("depth.hfov_deg", num, 1.0, 179.0))
+        depth = raw.get("depth") if isinstance(raw.get("depth"), dict) else {}
+        if version == 1 and "views" in depth:
+            raise ContractError(f"{source}: contract depth.views needs format_version 2; got 1")
+        views = get("depth.views", int, 1, MAX_VIEWS) if "views" in depth else 1
+        if width % views:
+            raise ContractError(f"{source}: contract depth.width={width} does not split into "
+                                f"depth.views={views} equal views")
+        hfov = float(get("depth.hfov_deg", num, 1.0, 179.0 * views))
+        if not 1.0 <= hfov / views <= 179.0:
+            raise ContractError(f"{source}: contract depth.hfov_deg={hfov:g} over {views} views "
+                                "is out of range; allowed 1..179 per view")
+        yaws: tuple[float, ...] = (0.0,)
+        if views > 1:
+            got = get("depth.view_yaws_deg", list)
+            if len(got) != views or not all(
+                    isinstance(v, num) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in got):
+                raise ContractError(f"{source}: contract depth.view_yaws_deg={got!r}; expected "
+                                    f"{views} finite yaws in degrees, in column order")
+            yaws = tuple(float(v) for v in got)
         lo_m = float(get("depth.min_range_m", num, 0.0, 100.0))
         hi_m = float(get("depth.max_range_m", num, 0.0, 100.0))
         if not lo_m < hi_m:
@@ -172,4 +217,4 @@ class Contract:
             encoder=encoder, render_scale=get("depth.render_scale", int, 1, 64),
             source_checkpoint=str(src.get("checkpoint", "")),
             source_update=update if isinstance(update, int) else None,
-            goal_input=goal_input, raw=raw)
+            views=views, view_yaws_deg=yaws, goal_input=goal_input, raw=raw)

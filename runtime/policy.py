@@ -20,6 +20,15 @@ odometry frame to ``[distance, bearing]`` in the robot frame, and the action box
 contract's goal radius (the episode's success in training) and when the network's output is
 not finite; ``policy.status`` says which (``"ok"``, ``"held"``, ``"no_frame"``, ``"stale"``,
 ``"goal_reached"``, ``"bad_output"``).
+
+A policy trained with a rig of cameras (``contract.views`` > 1, e.g. two 100-degree views
+back to back for 200 degrees) takes one frame per view, in the rig's column order (leftmost
+view first; ``contract.view_yaws_deg`` says where each camera looks), and one
+:class:`Camera` per view; each frame is resampled into its view's columns as a single sensor's
+is. With no cameras given it also takes the policy's own side-by-side image (envsim's)::
+
+    policy = runtime.load("rig.onnx", camera=[left_cam, right_cam])
+    v, w = policy.act([left_mm, right_mm], goal=(gx, gy), pose=(x, y, yaw))
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -138,7 +148,8 @@ class Policy:
     Args:
         model: the loaded model.
         camera: the depth sensor's geometry; None = the policy's own camera (frames must then
-            be exactly the contract's size, e.g. envsim's).
+            be exactly the contract's size, e.g. envsim's). For a rig (``contract.views`` >
+            1): one :class:`Camera` per view, in column order, or None.
         method: ``"auto"`` (default: ``"area"`` when the contract's training camera
             averaged blocks, ``render_scale > 1``, else ``"point"``), ``"point"`` or
             ``"area"`` (:class:`runtime.preprocess.Resampler`).
@@ -149,29 +160,35 @@ class Policy:
         stop_at_goal: stop within the contract's goal radius.
     """
 
-    def __init__(self, model: Model, camera: Camera | None = None, *, method: str = "auto",
-                 pad: str = "edge", stale_after_s: float = STALE_AFTER_S,
+    def __init__(self, model: Model, camera: Camera | Sequence[Camera] | None = None, *,
+                 method: str = "auto", pad: str = "edge", stale_after_s: float = STALE_AFTER_S,
                  stop_at_goal: bool = True):
         c = model.contract
         self.model, self.contract = model, c
-        self.target = Camera.from_fov(c.width, c.height, c.hfov_deg)
-        self.camera = camera or self.target
+        # the policy's pinhole (for a rig: each view's, the same for all views)
+        self.target = Camera.from_fov(c.view_width, c.height, c.view_hfov_deg)
+        self.own_camera = camera is None
+        self.cameras: tuple[Camera, ...] = _cameras(camera, c, self.target)
         if method not in METHODS:
             raise ValueError(f"method={method!r}; allowed: {' | '.join(METHODS)}")
         if method == "auto":
             method = "area" if c.render_scale > 1 else "point"
-        self.resampler = Resampler(self.camera, self.target, c.min_range_m, c.max_range_m,
-                                   method=method, pad=pad)
-        self.padded_fraction = self.resampler.padded_fraction
-        if self.resampler.padded_width_fraction > PADDED_WARN:
-            t, s = self.target, self.camera
-            seen = 1.0 - self.resampler.padded_width_fraction
-            warnings.warn(
-                f"the sensor ({s.width}x{s.height} at {s.hfov_deg:.0f} deg) sees only {seen:.0%} "
-                f"of the width of the policy's trained view ({t.width}x{t.height} at "
-                f"{t.hfov_deg:.0f} deg); the rest is padded (pad={pad!r}) and the policy never "
-                "trained blind there. Use a sensor at least as wide, or a policy trained for "
-                "this camera (--set env.camera.hfov_deg=...)", RuntimeWarning, stacklevel=2)
+        self.resamplers = [Resampler(cam, self.target, c.min_range_m, c.max_range_m,
+                                     method=method, pad=pad) for cam in self.cameras]
+        self.resampler = self.resamplers[0]
+        self.padded_fraction = float(np.mean([r.padded_fraction for r in self.resamplers]))
+        for v, (r, s) in enumerate(zip(self.resamplers, self.cameras, strict=True)):
+            if r.padded_width_fraction > PADDED_WARN:
+                t = self.target
+                seen = 1.0 - r.padded_width_fraction
+                which = f"view {v}'s sensor" if c.views > 1 else "the sensor"
+                warnings.warn(
+                    f"{which} ({s.width}x{s.height} at {s.hfov_deg:.0f} deg) sees only "
+                    f"{seen:.0%} of the width of the policy's trained view ({t.width}x{t.height} "
+                    f"at {t.hfov_deg:.0f} deg); the rest is padded (pad={pad!r}) and the policy "
+                    "never trained blind there. Use a sensor at least as wide, or a policy "
+                    "trained for this camera (--set env.camera.hfov_deg=...)", RuntimeWarning,
+                    stacklevel=2)
         if not stale_after_s > 0:
             raise ValueError(f"stale_after_s={stale_after_s!r}; must be > 0 s")
         self.stale_after_s = float(stale_after_s)
@@ -181,10 +198,16 @@ class Policy:
         self._hist = np.empty((1, c.history, c.height, c.width), dtype=np.float32)
         self.reset()
 
+    @property
+    def camera(self) -> Camera | tuple[Camera, ...]:
+        """The sensor's geometry; for a rig, the tuple of each view's."""
+        return self.cameras if self.contract.views > 1 else self.cameras[0]
+
     def spawn(self) -> Policy:
         """Another robot's policy on the same model and settings, with a fresh state."""
         r = self.resampler
-        return Policy(self.model, self.camera, method=r.method, pad=r.pad,
+        return Policy(self.model, None if self.own_camera else self.camera, method=r.method,
+                      pad=r.pad,
                       stale_after_s=self.stale_after_s, stop_at_goal=self.stop_at_goal)
 
     def reset(self) -> None:
@@ -200,11 +223,43 @@ class Policy:
         first frame)."""
         return self._hist[0].copy() if self.frames else self._hist[0, :0].copy()
 
-    def preprocess(self, depth: np.ndarray) -> np.ndarray:
-        """A sensor frame as the policy's ``(H, W)`` float32 depth image in metres."""
-        return self.resampler(depth)
+    def preprocess(self, depth) -> np.ndarray:
+        """A sensor frame (for a rig: one per view) as the policy's ``(H, W)`` float32 depth
+        image in metres."""
+        if self.contract.views == 1:
+            return self.resampler(depth)
+        return np.concatenate([r(f) for r, f in zip(self.resamplers, self._views(depth),
+                                                      strict=True)], axis=1)
 
-    def push(self, depth: np.ndarray, stamp_s: float) -> None:
+    def _views(self, depth) -> list[np.ndarray]:
+        """A rig's frames, one per view: a sequence (or ``(views, H, W)`` array) of them, or
+        with the policy's own cameras its side-by-side ``(H, width)`` image."""
+        c = self.contract
+        if (self.own_camera and isinstance(depth, np.ndarray) and depth.ndim == 2
+                and depth.shape == (c.height, c.width)):
+            return np.split(depth, c.views, axis=1)
+        if isinstance(depth, np.ndarray) and depth.ndim == 3 and depth.shape[-1] != 1:
+            depth = list(depth)
+        if not isinstance(depth, Sequence) or len(depth) != c.views:
+            got = (f"an array of shape {depth.shape}" if isinstance(depth, np.ndarray)
+                   else f"{len(depth)} frames" if isinstance(depth, Sequence)
+                   else type(depth).__name__)
+            raise FrameError(
+                f"the policy sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg, "
+                f"{c.view_hfov_deg:g} deg each): give one depth frame per view, in column "
+                f"order (a list of {c.views} (height, width) frames); got {got}")
+        return [check_frame(f, (cam.height, cam.width))
+                for f, cam in zip(depth, self.cameras, strict=True)]
+
+    def check(self, depth) -> None:
+        """Raise :class:`FrameError` unless ``depth`` is a frame (for a rig: frames) this
+        policy's sensor could have made."""
+        if self.contract.views == 1:
+            check_frame(depth, (self.cameras[0].height, self.cameras[0].width))
+        else:
+            self._views(depth)
+
+    def push(self, depth, stamp_s: float) -> None:
         """Add a frame to the history (the first after a reset fills the window)."""
         img = self.preprocess(depth)
         if self.frames == 0:
@@ -220,9 +275,10 @@ class Policy:
         """One control step.
 
         Args:
-            depth: the newest frame, ``(H, W)`` uint16 mm or float32 m (0 / NaN = no return),
-                or None when no new frame came since the last step (the last command is
-                held until the newest frame is stale).
+            depth: the newest frame, ``(H, W)`` uint16 mm or float32 m (0 / NaN = no return)
+                (for a rig: a list of one frame per view), or None when no new frame came
+                since the last step (the last command is held until the newest frame is
+                stale).
             velocity: the robot's ``(linear m/s, angular rad/s)``, or None for the last
                 command (what the simulator fed the policy in training).
             goal: with ``pose``: ``(x, y)`` in the odometry frame; without: ``(distance m,
@@ -240,7 +296,7 @@ class Policy:
             if self.last_frame_s is None or t > self.last_frame_s:
                 self.push(depth, t)
             else:  # an old or repeated frame is not news; still check what it is
-                check_frame(depth, (self.camera.height, self.camera.width))
+                self.check(depth)
         if goal is None:
             raise ValueError("act() needs a goal: (x, y) with pose=(x, y, yaw) in the odometry "
                              "frame, or (distance m, bearing rad) in the robot frame")
@@ -270,6 +326,27 @@ class Policy:
         return self.last_command
 
 
+def _cameras(camera, c: Contract, own: Camera) -> tuple[Camera, ...]:
+    """One sensor camera per view of ``c``: ``camera`` checked against the rig's views."""
+    if camera is None:
+        return (own,) * c.views
+    if c.views == 1:
+        if not isinstance(camera, Camera):
+            raise ValueError(f"camera must be a runtime.Camera (or None); got "
+                             f"{type(camera).__name__}")
+        return (camera,)
+    if isinstance(camera, Camera) or not isinstance(camera, Sequence) or len(camera) != c.views \
+            or not all(isinstance(k, Camera) for k in camera):
+        got = ("one Camera" if isinstance(camera, Camera) else
+               f"{len(camera)} items" if isinstance(camera, Sequence) else type(camera).__name__)
+        raise ValueError(
+            f"the policy sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg from the "
+            f"heading, {c.view_hfov_deg:g} deg each, one optical centre): give one "
+            f"runtime.Camera per view, in column order (leftmost view first), or None for "
+            f"the policy's own; got {got}")
+    return tuple(camera)
+
+
 def _pair(v, name: str) -> tuple[float, float]:
     try:
         a, b = (float(x) for x in v)
@@ -280,11 +357,11 @@ def _pair(v, name: str) -> tuple[float, float]:
     return a, b
 
 
-def load(path: str | Path, camera: Camera | None = None, *, threads: int = 1,
+def load(path: str | Path, camera: Camera | Sequence[Camera] | None = None, *, threads: int = 1,
          **kwargs) -> Policy:
     """Load an exported ``.onnx`` policy for one robot; ``camera`` is the depth sensor's
-    geometry (None: frames come at the policy's own size and FOV); ``kwargs`` go to
-    :class:`Policy` (``method``, ``pad``, ``stale_after_s``, ``stop_at_goal``)."""
+    geometry (None: frames come at the policy's own size and FOV; for a rig one per view);
+    ``kwargs`` go to :class:`Policy` (``method``, ``pad``, ``stale_after_s``, ``stop_at_goal``)."""
     return Policy(Model(path, threads=threads), camera, **kwargs)
 
 

@@ -79,6 +79,12 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: st
     if not bag.exists():
         raise ReplayError(f"bag {str(bag)!r} does not exist (expected a rosbag2 directory)")
     model = Model(policy)
+    if model.contract.views > 1:
+        c = model.contract
+        raise ReplayError(
+            f"{str(policy)!r} sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg, "
+            f"{c.view_hfov_deg:g} deg each); the bag replay reads one depth topic. Drive it "
+            "with runtime.Policy, one frame per view (see runtime.policy)")
     period_ns = round(1e9 * (model.contract.dt_s if rate_hz is None else 1.0 / rate_hz))
     if rate_hz is not None and not 0.1 <= rate_hz <= 1000:
         raise ReplayError(f"--rate {rate_hz!r}; allowed 0.1..1000 Hz")

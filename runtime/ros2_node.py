@@ -34,6 +34,9 @@ class PolicyNode(Node):
             ("odom_topic", "/odom"), ("goal_topic", "/goal_pose"), ("cmd_topic", "/cmd_vel"),
             ("rate_hz", 10.0), ("velocity_from", "command"))}
         self.model, self.hfov = Model(p["policy"]), p["hfov_deg"]
+        if self.model.contract.views > 1:
+            raise SystemExit(f"{p['policy']}: a policy of {self.model.contract.views} camera "
+                             "views needs one depth topic per view; this node reads one")
         self.camera: Camera | None = None
         self.ctl = StreamController(self.make_policy, p["velocity_from"])
         self.pub = self.create_publisher(Twist, p["cmd_topic"], 10)

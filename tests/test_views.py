@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 import envsim
-from learner.export import main as export_main
+import runtime
+from actors import PolicyConfig
+from learner import checkpoint as ckpt
+from learner import config as C
+from learner import evaluate as E
+from learner.export import export_onnx
 from learner.main import main as train
+from learner.runtime_eval import load_onnx_policy
+from runtime import Camera, Resampler
+from runtime import contract as RC
 
 OTHERS = (
     envsim.RobotSpec((1.5, 1.2, 0.0), (-3.0, -3.0)),    # ahead and to the left
@@ -73,7 +83,7 @@ def test_view_settings_that_do_not_tile_are_refused_by_name():
 
 
 @pytest.mark.slow
-def test_a_rig_policy_trains_evaluates_and_refuses_onnx_export(tiny_args, tmp_path, capsys):
+def test_a_rig_policy_trains_and_evaluates(tiny_args, tmp_path):
     run = tmp_path / "run"
     assert train([*tiny_args, "--run-dir", str(run), "--total-steps", "32",
                   "--set", "env.camera.width=96", "--set", "env.camera.height=40",
@@ -83,11 +93,132 @@ def test_a_rig_policy_trains_evaluates_and_refuses_onnx_export(tiny_args, tmp_pa
     assert (pol.net.height, pol.net.width) == (40, 96)
     r = evaluate(pol, "square", 1, max_steps=5)
     assert r["env"]["camera"]["views"] == 2 and r["robot_episodes"] == 4
-    capsys.readouterr()
-    assert export_main([str(run / "checkpoints" / "latest.pt"), str(tmp_path / "p.pt"),
-                        "--onnx", str(tmp_path / "p.onnx")]) != 0
-    assert "camera.views = 2" in capsys.readouterr().err
-    assert not (tmp_path / "p.onnx").exists()
+
+
+# --------------------------------------------------------------------------- the robot runtime
+
+
+@pytest.fixture(scope="module")
+def rig_onnx(tmp_path_factory) -> dict:
+    """A 2 x 100-degree rig policy (initialised, not trained: export and the runtime must
+    agree with torch whatever the weights), noise-free so the runtime's frames are the env's."""
+    tmp = tmp_path_factory.mktemp("rig")
+    cfg = C.apply(C.preset("default"), {"env": {"camera": {
+        "width": 96, "height": 40, "hfov_deg": 200.0, "views": 2, "noise_scale": 0.0,
+        "dropout": 0.0, "height_jitter_m": 0.0, "pitch_jitter_deg": 0.0}}})
+    torch.manual_seed(0)
+    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(
+        envsim.CameraConfig(**cfg.env.camera).spec)
+    src = tmp / "rig.pt"
+    ckpt.atomic_save({"format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
+                      "update": 3, "learner": {"net": net.state_dict()}, "trainer": {},
+                      "config_toml": C.dumps(cfg)}, src)
+    return {"src": src, "net": net, **export_onnx(src, tmp / "rig.onnx")}
+
+
+def test_a_rig_exports_its_views_in_the_contract(rig_onnx):
+    d = rig_onnx["contract"]["depth"]
+    assert rig_onnx["contract"]["format_version"] == 2
+    assert (d["width"], d["hfov_deg"], d["views"], d["view_hfov_deg"]) == (96, 200.0, 2, 100.0)
+    assert d["view_yaws_deg"] == [50.0, -50.0]  # the left view first, as the columns are
+    assert d["vfov_deg"] == pytest.approx(envsim.constants.vertical_fov_deg(100.0, 48, 40))
+    c = runtime.load(rig_onnx["path"]).contract
+    assert (c.views, c.view_width, c.view_hfov_deg, c.view_yaws_deg) == (2, 48, 100.0,
+                                                                         (50.0, -50.0))
+    assert c.vfov_deg == pytest.approx(d["vfov_deg"])
+    assert rig_onnx["max_abs_diff"] <= 1e-4
+
+
+def test_a_single_camera_export_stays_format_version_1(rig_onnx):
+    one = RC.Contract.from_dict(_contract_without_views(rig_onnx["contract"]))
+    assert (one.views, one.view_width, one.view_yaws_deg) == (1, 96, (0.0,))
+
+
+def _contract_without_views(raw: dict) -> dict:
+    raw = json.loads(json.dumps(raw))
+    for k in ("views", "view_hfov_deg", "view_yaws_deg"):
+        raw["depth"].pop(k)
+    raw["format_version"], raw["depth"]["hfov_deg"] = 1, 120.0
+    return raw
+
+
+def test_bad_rig_contracts_and_inputs_are_refused_by_name(rig_onnx):
+    good = rig_onnx["contract"]
+    for change, needle in (
+            ({"format_version": 1}, "depth.views needs format_version 2"),
+            ({"depth": {"views": 5}}, r"depth.views=5 is out of range; allowed 1..4"),
+            ({"depth": {"views": 5, "width": 95}}, "depth.views=5"),
+            ({"depth": {"views": 3}}, "view_yaws_deg=.*expected 3 finite yaws"),
+            ({"depth": {"view_yaws_deg": [50.0, "x"]}}, "view_yaws_deg"),
+            ({"depth": {"hfov_deg": 400.0}}, "depth.hfov_deg=400.0 is out of range")):
+        raw = json.loads(json.dumps(good))
+        for k, v in change.items():
+            if isinstance(v, dict):
+                raw[k].update(v)
+            else:
+                raw[k] = v
+        with pytest.raises(RC.ContractError, match=needle):
+            RC.Contract.from_dict(raw, "rig.onnx")
+    with pytest.raises(ValueError, match=r"sees 2 camera views .*one runtime.Camera per view"):
+        runtime.load(rig_onnx["path"], Camera.from_fov(640, 480, 100.0))
+    pol = runtime.load(rig_onnx["path"])
+    with pytest.raises(runtime.FrameError, match=r"give one depth frame per view.*got 3 frames"):
+        pol.act([np.zeros((40, 48), np.uint16)] * 3, goal=(1.0, 0.0), now_s=0.0)
+    with pytest.raises(runtime.FrameError, match=r"shape \(40, 96\) does not match"):
+        runtime.load(rig_onnx["path"], [Camera.from_fov(48, 40, 100.0)] * 2).act(
+            [np.zeros((40, 96), np.uint16)] * 2, goal=(1.0, 0.0), now_s=0.0)
+
+
+def test_the_runtime_feeds_each_view_into_its_columns(rig_onnx):
+    rng = np.random.default_rng(1)
+    left, right = (rng.integers(500, 4500, (40, 48)).astype(np.uint16) for _ in range(2))
+    pol = runtime.load(rig_onnx["path"])
+    both = pol.preprocess([left, right])
+    assert both.shape == (40, 96)
+    np.testing.assert_array_equal(both, pol.preprocess(np.hstack([left, right])))
+    np.testing.assert_array_equal(both[:, :48], envsim.depth_mm_to_m(left))
+    # Sensors of their own geometry: each is resampled into its own view's columns.
+    big = [Camera.from_fov(480, 400, 100.0), Camera.from_fov(320, 240, 110.0)]
+    with pytest.warns(RuntimeWarning, match="view 1's sensor"):
+        runtime.load(rig_onnx["path"], [big[0], Camera.from_fov(320, 240, 70.0)])
+    sensed = runtime.load(rig_onnx["path"], big)
+    frames = [rng.integers(200, 9000, (k.height, k.width)).astype(np.uint16) for k in big]
+    img = sensed.preprocess(frames)
+    for v, (k, f) in enumerate(zip(big, frames, strict=True)):
+        c = sensed.contract
+        one = Resampler(k, sensed.target, c.min_range_m, c.max_range_m)  # view by view
+        np.testing.assert_array_equal(img[:, v * 48:(v + 1) * 48], one(f))
+    cmd = sensed.act(frames, goal=(2.0, 0.2), now_s=0.0)
+    assert sensed.status == "ok" and np.isfinite(cmd).all()
+    assert sensed.spawn().cameras == tuple(big)
+    with torch.no_grad():
+        want = rig_onnx["net"](torch.from_numpy(sensed.history[None]),
+                               torch.zeros(1, 2), torch.tensor([[2.0, 0.2]]))[0][0].numpy()
+    lo, hi = sensed.contract.action_low, sensed.contract.action_high
+    assert np.abs(np.clip(want, lo, hi) - np.asarray(cmd)).max() <= 1e-4
+
+
+def test_a_rig_drives_the_sim_through_the_runtime_like_the_checkpoint(rig_onnx):
+    from learner.evaluate import evaluate
+    pol = load_onnx_policy(rig_onnx["path"])
+    env = envsim.SwarmEnv(E.resolve_scenario("square"), E._env_config(pol.train_config, 50),
+                          seed=0)
+    obs = env.reset(seed=0)
+    ctl = pol.controller()
+    ctl.reset(env)
+    ctl.act(env)
+    # each robot's two views, side by side, are what the env observed
+    frames = ctl._frames.reshape(4, 2, 40, 48).transpose(0, 2, 1, 3).reshape(4, 40, 96)
+    np.testing.assert_array_equal(frames, obs.depth_mm[:, -1])
+    ctl.close()
+    env.close()
+    onnx_r = evaluate(str(rig_onnx["path"]), "square", 1, seed=4, max_steps=60)
+    pt_r = evaluate(rig_onnx["src"], "square", 1, seed=4, max_steps=60)
+    assert onnx_r["env"]["camera"]["views"] == 2
+    assert [e["steps"] for e in onnx_r["per_episode"]] == [e["steps"] for e in
+                                                           pt_r["per_episode"]]
+    assert onnx_r["mean_speed"] == pytest.approx(pt_r["mean_speed"], abs=1e-4)
+    assert onnx_r["mean_speed"] > 0.05  # the robots moved: a real comparison
 
 
 def test_the_cameras_of_one_rig_jitter_together():
