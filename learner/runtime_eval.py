@@ -105,6 +105,10 @@ class RuntimeController:
             names = ["depth"] if self.views == 1 else [f"depth{v}" for v in range(self.views)]
             ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, f"{a}/{n}")
                    for a in env.agents for n in names]  # robot-major, views in column order
+            if min(ids) < 0:
+                raise ckpt.CheckpointError(
+                    f"the env's model has no camera {names} for some of {env.agents}: the "
+                    f"policy's contract ({self.views} views) and the env's camera disagree")
             m.cam_fovy[ids] = fovy
             cols, rows = tile_grid(len(ids), self.cfg.width, self.cfg.height)
             m.vis.global_.offwidth = max(m.vis.global_.offwidth, cols * self.cfg.width)
@@ -166,12 +170,13 @@ def load_onnx_policy(path: str | Path, sensor: Sensor | str | None = None, **pol
     cfg = (E._config_from_text(model.config_toml, str(path)) if model.config_toml else None)
     camera = E._env_config(cfg, max_steps=1).camera
     c = model.contract
-    if (camera.width, camera.height, camera.history) != (c.width, c.height, c.history) or abs(
-            camera.hfov_deg - c.hfov_deg) > 1e-9:
+    if (camera.width, camera.height, camera.history, camera.views) != (
+            c.width, c.height, c.history, c.views) or abs(camera.hfov_deg - c.hfov_deg) > 1e-9:
         raise ckpt.CheckpointError(
             f"{str(path)!r}: its saved config's camera {camera.width}x{camera.height}@"
-            f"{camera.hfov_deg:g} (history {camera.history}) disagrees with its contract "
-            f"{c.width}x{c.height}@{c.hfov_deg:g} (history {c.history})")
+            f"{camera.hfov_deg:g} (history {camera.history}, views {camera.views}) disagrees "
+            f"with its contract {c.width}x{c.height}@{c.hfov_deg:g} (history {c.history}, "
+            f"views {c.views})")
     seq = iter(range(1 << 30))
     label = f"{path} (runtime{', ' + str(sensor) if sensor else ''})"
     return E.Policy(label, controller=lambda: RuntimeController(

@@ -157,24 +157,37 @@ class Contract:
         width = get("depth.width", int, 8, 4096)
         height = get("depth.height", int, 8, 4096)
         depth = raw.get("depth") if isinstance(raw.get("depth"), dict) else {}
-        if version == 1 and "views" in depth:
-            raise ContractError(f"{source}: contract depth.views needs format_version 2; got 1")
-        views = get("depth.views", int, 1, MAX_VIEWS) if "views" in depth else 1
+        rig_keys = [k for k in ("views", "view_hfov_deg", "view_yaws_deg") if k in depth]
+        if version == 1 and rig_keys:
+            raise ContractError(f"{source}: contract depth.{rig_keys[0]} needs format_version 2 "
+                                "(a camera rig); got 1")
+        # version 2 is written for rigs only: a missing depth.views is not "one camera"
+        views = get("depth.views", int, 2, MAX_VIEWS) if version == 2 else 1
         if width % views:
             raise ContractError(f"{source}: contract depth.width={width} does not split into "
                                 f"depth.views={views} equal views")
-        hfov = float(get("depth.hfov_deg", num, 1.0, 179.0 * views))
+        hfov = float(get("depth.hfov_deg", num, 1.0, 179.0 if views == 1 else 360.0))
         if not 1.0 <= hfov / views <= 179.0:
             raise ContractError(f"{source}: contract depth.hfov_deg={hfov:g} over {views} views "
                                 "is out of range; allowed 1..179 per view")
         yaws: tuple[float, ...] = (0.0,)
         if views > 1:
+            # The runtime builds each view as a centred pinhole of hfov / views, side by side
+            # in column order (envsim's DepthSpec.view_yaws_deg): the contract must say so.
+            per = hfov / views
+            want = [((views - 1) / 2.0 - v) * per for v in range(views)]
+            got_per = get("depth.view_hfov_deg", num)
+            if abs(got_per - per) > 1e-6:
+                raise ContractError(f"{source}: contract depth.view_hfov_deg={got_per!r}; "
+                                    f"expected hfov_deg / views = {per:g}")
             got = get("depth.view_yaws_deg", list)
             if len(got) != views or not all(
                     isinstance(v, num) and not isinstance(v, bool) and math.isfinite(v)
-                    for v in got):
+                    for v in got) or any(abs(g - w) > 1e-6 for g, w in zip(got, want,
+                                                                          strict=True)):
                 raise ContractError(f"{source}: contract depth.view_yaws_deg={got!r}; expected "
-                                    f"{views} finite yaws in degrees, in column order")
+                                    f"{views} yaws in column order, the leftmost first: "
+                                    f"{[round(w, 6) for w in want]}")
             yaws = tuple(float(v) for v in got)
         lo_m = float(get("depth.min_range_m", num, 0.0, 100.0))
         hi_m = float(get("depth.max_range_m", num, 0.0, 100.0))

@@ -187,7 +187,8 @@ class Policy:
                     f"{seen:.0%} of the width of the policy's trained view ({t.width}x{t.height} "
                     f"at {t.hfov_deg:.0f} deg); the rest is padded (pad={pad!r}) and the policy "
                     "never trained blind there. Use a sensor at least as wide, or a policy "
-                    "trained for this camera (--set env.camera.hfov_deg=...)", RuntimeWarning,
+                    "trained for this camera (--set env.camera.hfov_deg=..., for a rig the "
+                    "whole rig's: views x each view's)", RuntimeWarning,
                     stacklevel=2)
         if not stale_after_s > 0:
             raise ValueError(f"stale_after_s={stale_after_s!r}; must be > 0 s")

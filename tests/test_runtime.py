@@ -114,6 +114,9 @@ def test_onnx_matches_torch_on_1000_recorded_observations(square_onnx, square_pt
 
 
 def test_exported_metadata_round_trip(square_onnx, square_pt):
+    # one camera: format version 1, no rig keys, so runtimes from before rigs read it
+    assert square_onnx["contract"]["format_version"] == 1
+    assert "views" not in square_onnx["contract"]["depth"]
     path = square_onnx["path"]
     props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert props[KEY_FORMAT] == "depthswarm.policy.onnx"

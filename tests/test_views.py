@@ -142,14 +142,29 @@ def _contract_without_views(raw: dict) -> dict:
     return raw
 
 
+def test_a_contract_without_views_is_never_read_as_one_camera_by_mistake(rig_onnx):
+    raw = json.loads(json.dumps(rig_onnx["contract"]))
+    raw["depth"].pop("views")  # version 2 is a rig: views must be there
+    with pytest.raises(RC.ContractError, match="lacks 'depth.views'"):
+        RC.Contract.from_dict(raw)
+    raw = _contract_without_views(rig_onnx["contract"])
+    raw["depth"]["view_yaws_deg"] = [0.0]  # a rig's key in a version-1 contract
+    with pytest.raises(RC.ContractError, match="view_yaws_deg needs format_version 2"):
+        RC.Contract.from_dict(raw)
+
+
 def test_bad_rig_contracts_and_inputs_are_refused_by_name(rig_onnx):
     good = rig_onnx["contract"]
     for change, needle in (
             ({"format_version": 1}, "depth.views needs format_version 2"),
-            ({"depth": {"views": 5}}, r"depth.views=5 is out of range; allowed 1..4"),
-            ({"depth": {"views": 5, "width": 95}}, "depth.views=5"),
-            ({"depth": {"views": 3}}, "view_yaws_deg=.*expected 3 finite yaws"),
+            ({"depth": {"views": 5}}, r"depth.views=5 is out of range; allowed 2..4"),
+            ({"depth": {"views": 1}}, r"depth.views=1 is out of range; allowed 2..4"),
+            ({"depth": {"views": 4, "width": 95}}, "width=95 does not split into depth.views=4"),
+            ({"depth": {"views": 3, "view_hfov_deg": 200 / 3}},
+             r"view_yaws_deg=\[50.0, -50.0\]; expected 3 yaws"),
             ({"depth": {"view_yaws_deg": [50.0, "x"]}}, "view_yaws_deg"),
+            ({"depth": {"view_yaws_deg": [-50.0, 50.0]}}, r"the leftmost first: \[50.0, -50.0\]"),
+            ({"depth": {"view_hfov_deg": 30.0}}, "view_hfov_deg=30.0; expected .* 100"),
             ({"depth": {"hfov_deg": 400.0}}, "depth.hfov_deg=400.0 is out of range")):
         raw = json.loads(json.dumps(good))
         for k, v in change.items():
@@ -207,9 +222,13 @@ def test_a_rig_drives_the_sim_through_the_runtime_like_the_checkpoint(rig_onnx):
     ctl = pol.controller()
     ctl.reset(env)
     ctl.act(env)
-    # each robot's two views, side by side, are what the env observed
+    # each robot's two views, side by side, are what the env observed, and what its
+    # runtime policy was given
     frames = ctl._frames.reshape(4, 2, 40, 48).transpose(0, 2, 1, 3).reshape(4, 40, 96)
     np.testing.assert_array_equal(frames, obs.depth_mm[:, -1])
+    for i in range(4):
+        np.testing.assert_array_equal(ctl.policies[i].history[-1],
+                                      envsim.depth_mm_to_m(obs.depth_mm[i, -1]))
     ctl.close()
     env.close()
     onnx_r = evaluate(str(rig_onnx["path"]), "square", 1, seed=4, max_steps=60)
