@@ -147,13 +147,12 @@ def compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str] = ("A",
 
 def print_compare(result: dict[str, Any], console: Any = None) -> None:
     """The rows as a rich table; scenes left out and regrouped scenes as notes below it."""
-    from rich.console import Console
     from rich.table import Table
 
+    from learner.display import table_console
+
     if console is None:
-        console = Console()
-        if not console.is_terminal:
-            console = Console(width=max(console.width, 150))
+        console = table_console()
     t = Table(title=f"A = {result['a']}  vs  B = {result['b']}")
     for c in ("scene", "success A", "success B", "A - B (95 %)", "sign p", "collision A",
               "collision B", "A - B (95 %)", "sign p", "paired"):

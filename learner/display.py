@@ -9,6 +9,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 
+def table_console(min_width: int = 150) -> Console:
+    """A console for a report's table: the terminal's width, or at least ``min_width``
+    columns when the output is a pipe or a file (no need to squeeze into 80)."""
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=max(console.width, min_width))
+    return console
+
+
 def _fmt(v: Any, spec: str) -> str:
     return "-" if v is None or v != v else format(v, spec)  # v != v: NaN
 

@@ -89,8 +89,9 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
 
 
 def print_select(result: dict[str, Any]) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from learner.display import table_console
 
     t = Table(title=f"candidates on suite {result['suite']} (validation split, "
                     f"{result['episodes'] or 'suite default'} episodes per scene)")
@@ -104,9 +105,7 @@ def print_select(result: dict[str, Any]) -> None:
                   f"{o['success_rate']:.3f}", ci(o, "success_rate"),
                   f"{core['success_rate']:.3f}", f"{o['collision_rate']:.3f}",
                   f"{o['timeout_rate']:.3f}", style="bold" if i == 0 else None)
-    console = Console()
-    if not console.is_terminal:  # a pipe or a file: no need to squeeze into 80 columns
-        console = Console(width=max(console.width, 120))
+    console = table_console(120)
     console.print(t)
     console.print(f"rule: {result['rule']}\npick: {result['pick']}")
 

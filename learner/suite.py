@@ -365,13 +365,12 @@ def aggregate(reports: list[dict[str, Any]]) -> dict[str, Any]:
 
 def print_suite(result: dict[str, Any], console: Any = None) -> None:
     """One row per scene, then one per group (when there are several) and the overall row."""
-    from rich.console import Console
     from rich.table import Table
 
+    from learner.display import table_console
+
     if console is None:
-        console = Console()
-        if not console.is_terminal:  # a pipe or a file: no need to squeeze into 80 columns
-            console = Console(width=max(console.width, 150))
+        console = table_console()
 
     def f(v: Any, spec: str = ".3f") -> str:
         return "-" if v is None else format(v, spec)
