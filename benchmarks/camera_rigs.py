@@ -1,10 +1,11 @@
-"""Env agent-steps/s of a wider camera or a rig of cameras against the default camera.
+"""Env agent-steps/s of a wider camera or a rig of cameras against one 120-degree camera.
 
-The default preset's camera is one 120-degree pinhole at 120 x 40. A wider view costs pixels
+The baseline is release 6's camera, one 120-degree pinhole at 120 x 40 (the default preset's
+camera is the 2 x 100-degree rig since release 7). A wider view costs pixels
 (a wider single pinhole at the same height) or draw calls (``camera.views = N`` renders N
 cameras per robot, each drawing the whole scene). Measured in the same run with process CPU
 time (robust to other load), random actions from a fixed seed, the fastest of ``--repeats``
-interleaved runs; the ratio is the rig's rate over the default camera's.
+interleaved runs; the ratio is the rig's rate over the 120-degree camera's.
 
     python benchmarks/camera_rigs.py [--steps 300] [--repeats 3] [--no-append]
 """
@@ -23,8 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import envsim  # noqa: E402  (first: sets MUJOCO_GL before mujoco is imported)
 import numpy as np  # noqa: E402
 from _report import append_row, machine  # noqa: E402
-from learner.config import DEFAULT_CAMERA  # noqa: E402
 # isort: on
+
+BASELINE = {"width": 120, "height": 40, "hfov_deg": 120.0}  # release 6's camera
 
 RIGS = {
     "150 deg, 160x40": {"width": 160, "height": 40, "hfov_deg": 150.0},
@@ -65,10 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         for name, cam in RIGS.items():
             base = rig = 0.0
             for _ in range(args.repeats):
-                base = max(base, rate(scenario, DEFAULT_CAMERA, args.steps))
+                base = max(base, rate(scenario, BASELINE, args.steps))
                 rig = max(rig, rate(scenario, cam, args.steps))
-            print(f"{scenario}: {name} {rig:.0f} vs default {base:.0f} agent-steps/s, "
-                  f"ratio {rig / base:.2f}")
+            print(f"{scenario}: {name} {rig:.0f} vs one 120-degree camera {base:.0f} "
+                  f"agent-steps/s, ratio {rig / base:.2f}")
             if not args.no_append:
                 append_row("Camera rigs: env agent-steps/s, rig vs the default camera", header,
                            [machine(), scenario, name, f"{rig:.0f}", f"{base:.0f}",

@@ -309,9 +309,11 @@ def paper() -> TrainConfig:
 
 DEFAULT_SENSOR = {"noise_scale": 1.0, "dropout": 0.01, "height_jitter_m": 0.02,
                   "pitch_jitter_deg": 2.0}
-# A 120-degree depth camera (Azure Kinect / Orbbec Femto wide mode) at 120 x 40 px: about the
-# pixels of the paper's 80 x 64, so the same render and encoder cost, 60 degrees vertical.
-DEFAULT_CAMERA = {"width": 120, "height": 40, "hfov_deg": 120.0}
+# A rig of two 100-degree depth cameras at one optical centre, turned +-50 degrees (200 degrees
+# in all), 80 x 40 px each: on a circle of n robots the nearest neighbours stay at 90 - 180/n
+# degrees off the heading all the way in (79 for 16), out of a 120-degree camera's view, and
+# release 6's circle collisions were side impacts there (docs/results.md).
+DEFAULT_CAMERA = {"width": 160, "height": 40, "hfov_deg": 200.0, "views": 2}
 
 
 def default() -> TrainConfig:
@@ -333,9 +335,14 @@ def default() -> TrainConfig:
       ("Towards optimally decentralized multi-robot collision avoidance via deep RL"); the
       paper's own conclusion (Section 4) is that its unthresholded rotation penalty and weak
       progress term made the robots spin.
+    - progress paid along the route round walls and obstacles (``progress_distance =
+      "route"``, Habitat PointNav's geodesic reward; the observation keeps the straight goal
+      offset): with the straight line the door of a bottleneck is a detour the reward
+      punishes, and release 6 (straight) left 37 % of bottleneck robots waiting at the wall.
     - a collision ends only the robot that collided: the other robots keep learning from the
       rest of their episode instead of being reset.
-    - the ``curriculum`` (``envsim/scenes/curriculum.toml``): 250k agent-steps of the
+    - the ``curriculum_rig`` (``envsim/scenes/curriculum_rig.toml``; ``curriculum`` is
+      release 6's, the same stages to 8.5M): 250k agent-steps of the
       ``starter`` mix (2-6 robots, at most 3 small obstacles), then to 2.5M the
       ``generalist`` mix (``envsim/scenes/generalist.toml``): circles of 2-20 robots,
       random layouts of 2-14 in 8-14 m arenas, random layouts of 2-12 with 2-6 random boxes
@@ -343,17 +350,21 @@ def default() -> TrainConfig:
       the jittered square, drawn anew every episode. Trained on the square alone the policy
       learned a passing convention for that scene and drove into the first pillar elsewhere;
       Section 4 of the paper asks for random scenarios for the same reason. From 2.5M to
-      6M the ``careful`` stage: the same scenes weighted toward dense circles and doors,
+      4.5M the ``careful`` stage: the same scenes weighted toward dense circles and doors,
       collisions -25 instead of -15 and a near-miss (proximity) penalty below 0.4 m; release
-      3, trained without it, failed mostly by collisions (31 % -> 16 %). From 6M to the end
-      (8.5M, ~2.8 h on 2 cores) the ``cautious`` stage: collisions -30 and the near-miss
-      penalty from 0.6 m at weight 0.5, because release 5 (which ended at 6M) still lost
-      15-23 % of robots on circles of 10-16 to collisions, never to timeouts.
-    - a 120-degree camera at 120 x 40 px (``DEFAULT_CAMERA``; the paper's is 60 degrees at
-      80 x 64, kept by ``paper``): with 60 degrees, 89 % of robot-robot collisions on a
-      16-robot circle had neither robot in the other's view, and ORCA told only what a
-      60-degree view holds fails circles too (``docs/results.md``). The same pixel count,
-      so the same render and encoder cost.
+      3, trained without it, failed mostly by collisions (31 % -> 16 %). From 4.5M to the end
+      (6.5M, ~2.8 h on 2 cores: the rig costs ~1.3x per agent-step) the ``cautious`` stage:
+      collisions -30 and the near-miss penalty from 0.6 m at weight 0.5, because release 5
+      (which ended at 6M) still lost 15-23 % of robots on circles of 10-16 to collisions,
+      never to timeouts.
+    - a rig of two 100-degree depth cameras turned +-50 degrees, 80 x 40 px each, side by
+      side in one 160 x 40 image (``DEFAULT_CAMERA``; release 6 had one 120-degree camera at
+      120 x 40, the paper 60 degrees at 80 x 64, kept by ``paper``): release 6's circle
+      collisions were side impacts at 60-90 degrees, out of a 120-degree view (on a circle
+      of n robots the nearest neighbours stay at 90 - 180/n degrees all the way in). Before
+      that, with 60 degrees, 89 % of robot-robot collisions on a 16-robot circle had neither
+      robot in the other's view, and ORCA told only what a 60-degree view holds fails
+      circles too (``docs/results.md``). 1.33x release 6's pixels (the encoder's cost).
     - mild sensor realism (``DEFAULT_SENSOR``): Kinect-like range-dependent depth noise,
       1 % missing pixels, +-2 cm camera height and +-2 deg pitch per episode, so the policy
       does not depend on a perfect renderer.
@@ -371,12 +382,12 @@ def default() -> TrainConfig:
                       lr_final_frac=0.1, target_kl=0.05, encoder="per_frame",
                       frame_features=64, segment_steps=32),
         rollout=RolloutConfig(),
-        env=EnvSection(scenario="curriculum", scenario_kwargs={}, max_steps=400,
+        env=EnvSection(scenario="curriculum_rig", scenario_kwargs={}, max_steps=400,
                        collision_ends="agent",
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
-                                   rotation_threshold=0.7),
+                                   rotation_threshold=0.7, progress_distance="route"),
                        camera={**DEFAULT_CAMERA, **DEFAULT_SENSOR}),
-        run=RunConfig(total_steps=8_500_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=6_500_000, eval_every=40, eval_episodes=4),
     )
 
 

@@ -54,9 +54,9 @@ def test_default_preset_differs_where_documented():
     assert env_cfg.camera.noise_scale > 0 and env_cfg.camera.dropout > 0
     paper_cfg, _ = C.build_env(C.paper().env)
     assert paper_cfg.camera.noise_scale == 0 and paper_cfg.camera.dropout == 0
-    # the default trains a 120-degree camera of about the paper's pixels; paper keeps 60 / 80x64
+    # the default trains a 2 x 100-degree rig; paper keeps one 60-degree camera at 80x64
     c, pc = env_cfg.camera, paper_cfg.camera
-    assert (c.width, c.height, c.hfov_deg) == (120, 40, 120.0)
+    assert (c.width, c.height, c.hfov_deg, c.views) == (160, 40, 200.0, 2)
     assert (pc.width, pc.height, pc.hfov_deg) == (80, 64, 60.0)
     assert not C.paper().ppo.anneal_lr
     # the paper's square alone stays one --set away

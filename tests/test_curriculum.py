@@ -100,8 +100,9 @@ def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
             load_curriculum(p)
 
 
-def test_the_default_curriculum_ends_in_ever_more_careful_stages():
-    cur = envsim.build_source("curriculum")
+@pytest.mark.parametrize("name", ["curriculum", "curriculum_rig"])
+def test_the_default_curricula_end_in_ever_more_careful_stages(name):
+    cur = envsim.build_source(name)
     assert [st.label for st in cur.stages] == ["starter", "generalist", "careful", "cautious"]
     base = envsim.RewardConfig()
     careful, cautious = (st.reward_config(base) for st in cur.stages[2:])

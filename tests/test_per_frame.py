@@ -193,7 +193,8 @@ def test_evaluation_cache_acts_as_the_full_history_would():
         env.close()
 
 
-@pytest.mark.parametrize("name, camera", [("default.pt", (120, 40, 120.0)),
+@pytest.mark.parametrize("name, camera", [("default.pt", (160, 40, 200.0)),
+                                          ("generalist_v6.pt", (120, 40, 120.0)),
                                           ("generalist_v5.pt", (120, 40, 120.0)),
                                           ("generalist_v4.pt", (80, 64, 60.0))])
 def test_the_shipped_per_frame_policies_load_and_act_with_their_own_camera(name, camera):

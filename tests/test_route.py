@@ -147,7 +147,8 @@ def test_progress_distance_is_a_reward_value_with_a_clear_error():
     cfg, _ = C.build_env(C.apply(C.default(), C.parse_assignment(
         'env.reward.progress_distance="route"')).env)
     assert cfg.reward.progress_distance == "route"
-    assert C.build_env(C.default().env)[0].reward.progress_distance == "auto"
+    assert C.build_env(C.default().env)[0].reward.progress_distance == "route"
+    assert C.build_env(C.paper().env)[0].reward.progress_distance == "auto"  # = straight
     with pytest.raises(C.ConfigError, match="progress_distance='geodesic'; allowed: 'auto', "
                                             "'straight', 'route'"):
         C.build_env(C.apply(C.default(), C.parse_assignment(
@@ -195,7 +196,7 @@ def test_route_plans_all_robots_as_the_roadmap_plans_each():
 def test_evaluation_takes_the_goal_input_from_the_checkpoint_or_the_caller(tmp_path):
     from learner.evaluate import EvaluationError, evaluate, load_policy
 
-    pol = load_policy(Path(__file__).resolve().parents[1] / "policies" / "default.pt")
+    pol = load_policy(Path(__file__).resolve().parents[1] / "policies" / "generalist_v6.pt")
     assert pol.train_config.env.goal_input == "goal"  # trained before the option existed
     r = evaluate(pol, SPEC, episodes=1, max_steps=5)
     assert r["settings"]["goal_input"] == "goal"
