@@ -151,7 +151,7 @@ def test_a_policy_with_another_camera_exports_its_own_contract(tmp_path):
     # A per-frame net trained (here: initialised) with a 96x72, 75 degree, 0.3-6 m camera.
     cfg = C.apply(C.preset("default"), {
         "env": {"camera": {"width": 96, "height": 72, "hfov_deg": 75.0, "min_range_m": 0.3,
-                           "max_range_m": 6.0}},
+                           "max_range_m": 6.0, "views": 1}},  # the default preset's is a rig
         "ppo": {"encoder": "per_frame"}})
     cam = envsim.CameraConfig(**cfg.env.camera)
     torch.manual_seed(0)
