@@ -35,7 +35,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", default="policies/default.pt")
     p.add_argument("--scenario", default="circle")
-    p.add_argument("--n-robots", type=int, default=16)
+    p.add_argument("--n-robots", type=int, default=16,
+                   help="robots (0: the scenario's own, e.g. for a family like bottleneck)")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=2100)
     p.add_argument("--json")
@@ -43,7 +44,7 @@ def main() -> None:
     pol = E.load_policy(args.policy)
     env_cfg = E._env_config(pol.train_config, max_steps=400)
     env = envsim.SwarmEnv(args.scenario, config=env_cfg, seed=args.seed,
-                          n_robots=args.n_robots)
+                          **({"n_robots": args.n_robots} if args.n_robots else {}))
     half_fov = math.radians(env.depth_spec.hfov_deg) / 2
     acting = ActingNet(pol.net)
     cache = FrameFeatureCache(acting, env.n_agents) if acting.per_frame else None
