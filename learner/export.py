@@ -137,6 +137,7 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
     pol = E.load_policy(src)
     net = pol.net.eval()
     contract = onnx_contract(pol, src)
+    RC.Contract.from_dict(contract, str(out))  # what the runtime will read, before exporting
 
     class Deterministic(torch.nn.Module):
         def __init__(self, net: torch.nn.Module):
@@ -178,7 +179,6 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
     finally:
         for q, lvl in zip(quiet, levels, strict=True):
             q.setLevel(lvl)
-    RC.Contract.from_dict(contract, str(out))  # what the runtime will read, checked now
     model = program.model_proto
     del model.metadata_props[:]
     config_toml = E.C.dumps(pol.train_config) if pol.train_config is not None else ""

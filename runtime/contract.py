@@ -57,6 +57,14 @@ OUTPUT_NAMES = ("action", "log_std")
 ENCODERS = ("stacked", "per_frame")
 
 
+def view_yaws_deg(hfov_deg: float, views: int) -> tuple[float, ...]:
+    """Each view's yaw from the heading (counter-clockwise) for ``views`` centred pinholes of
+    ``hfov_deg / views`` side by side, in column order (envsim's ``DepthSpec.view_yaws_deg``;
+    the runtime cannot import envsim)."""
+    per = hfov_deg / views
+    return tuple(((views - 1) / 2.0 - v) * per for v in range(views))
+
+
 class ContractError(ValueError):
     """An ONNX file has no (or a malformed) depthswarm observation contract."""
 
@@ -81,8 +89,6 @@ class Contract:
     source_update: int | None = None
     views: int = 1
     """Cameras of the rig, side by side in the image (1: one pinhole)."""
-    view_yaws_deg: tuple[float, ...] = (0.0,)
-    """Each view's yaw from the heading (counter-clockwise), in column order."""
     goal_input: str = "goal"
     """What to pass as ``goal``: the goal itself, or (``"waypoint"``) the next waypoint of a
     global planner's path round the mapped walls and obstacles, as the policy trained."""
@@ -97,6 +103,11 @@ class Contract:
     def view_hfov_deg(self) -> float:
         """Horizontal field of view of one view's pinhole."""
         return self.hfov_deg / self.views
+
+    @property
+    def view_yaws_deg(self) -> tuple[float, ...]:
+        """Each view's yaw from the heading (counter-clockwise), in column order."""
+        return view_yaws_deg(self.hfov_deg, self.views)
 
     @property
     def vfov_deg(self) -> float:
@@ -170,12 +181,10 @@ class Contract:
         if not 1.0 <= hfov / views <= 179.0:
             raise ContractError(f"{source}: contract depth.hfov_deg={hfov:g} over {views} views "
                                 "is out of range; allowed 1..179 per view")
-        yaws: tuple[float, ...] = (0.0,)
         if views > 1:
             # The runtime builds each view as a centred pinhole of hfov / views, side by side
-            # in column order (envsim's DepthSpec.view_yaws_deg): the contract must say so.
-            per = hfov / views
-            want = [((views - 1) / 2.0 - v) * per for v in range(views)]
+            # in column order: the contract must say so.
+            per, want = hfov / views, view_yaws_deg(hfov, views)
             got_per = get("depth.view_hfov_deg", num)
             if abs(got_per - per) > 1e-6:
                 raise ContractError(f"{source}: contract depth.view_hfov_deg={got_per!r}; "
@@ -188,7 +197,6 @@ class Contract:
                 raise ContractError(f"{source}: contract depth.view_yaws_deg={got!r}; expected "
                                     f"{views} yaws in column order, the leftmost first: "
                                     f"{[round(w, 6) for w in want]}")
-            yaws = tuple(float(v) for v in got)
         lo_m = float(get("depth.min_range_m", num, 0.0, 100.0))
         hi_m = float(get("depth.max_range_m", num, 0.0, 100.0))
         if not lo_m < hi_m:
@@ -230,4 +238,4 @@ class Contract:
             encoder=encoder, render_scale=get("depth.render_scale", int, 1, 64),
             source_checkpoint=str(src.get("checkpoint", "")),
             source_update=update if isinstance(update, int) else None,
-            views=views, view_yaws_deg=yaws, goal_input=goal_input, raw=raw)
+            views=views, goal_input=goal_input, raw=raw)
