@@ -15,7 +15,11 @@
   every step a robot ends with less than ``proximity_radius_m`` of free space (body to body)
   to the nearest other robot, so near misses cost something before a collision does (the
   "uncomfortable distance" term of CADRL-style rewards, Chen et al. 2017). It is a dense
-  signal for crowds where collisions alone are rare and late.
+  signal for crowds where collisions alone are rare and late. With
+  ``proximity_static_radius_m`` > 0 walls and obstacles count too: the closeness is the larger
+  of ``1 - gap / proximity_radius_m`` to the nearest robot and ``1 - gap_static /
+  proximity_static_radius_m`` to the nearest wall or obstacle surface (its own, smaller radius,
+  so that a robot centred in a door or corridor pays nothing), at the same weight.
 """
 
 from __future__ import annotations
@@ -47,6 +51,9 @@ class RewardConfig:
     rotation_threshold: float = 0.0
     proximity_radius_m: float = 0.0
     proximity_weight: float = 0.0
+    proximity_static_radius_m: float = 0.0
+    """Free space to a wall or obstacle below which the proximity term applies too (0: robots
+    only, as before)."""
     progress_distance: str = "auto"
     """The distance whose decrease the progress term pays: "straight" (the paper), "route" (the
     path round the static scene, :class:`envsim.route.Route`; the observation is unchanged),
@@ -80,6 +87,10 @@ class RewardConfig:
             raise ValueError(
                 f"reward.proximity_radius_m={self.proximity_radius_m!r} is out of range; "
                 "allowed 0..2 m (0 turns the proximity term off)")
+        if not 0.0 <= self.proximity_static_radius_m <= 2.0:
+            raise ValueError(
+                f"reward.proximity_static_radius_m={self.proximity_static_radius_m!r} is out of "
+                "range; allowed 0..2 m (0 counts robots only)")
         if self.proximity_weight < 0:
             raise ValueError(
                 f"reward.proximity_weight={self.proximity_weight!r} must be >= 0 (it is "
@@ -87,7 +98,12 @@ class RewardConfig:
 
     @property
     def uses_proximity(self) -> bool:
-        return self.proximity_radius_m > 0 and self.proximity_weight > 0
+        return self.proximity_weight > 0 and (self.proximity_radius_m > 0
+                                              or self.proximity_static_radius_m > 0)
+
+    @property
+    def uses_static_proximity(self) -> bool:
+        return self.proximity_weight > 0 and self.proximity_static_radius_m > 0
 
 
 def reward_terms(
@@ -97,20 +113,30 @@ def reward_terms(
     collided: np.ndarray,
     omega: np.ndarray,
     gap_m: np.ndarray | None = None,
+    static_gap_m: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Each term per robot, float32. ``reward = sum(terms.values())``. ``gap_m``: each robot's
     free space to the nearest other robot after the step (needed when the proximity term is
-    on; inf where there is none)."""
+    on; inf where there is none); ``static_gap_m``: to the nearest wall or obstacle (needed
+    when ``proximity_static_radius_m`` > 0)."""
     goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m)
     collision = np.where(collided, cfg.collision_reward, 0.0)
     w = np.abs(omega)
     rotation = np.where(w > cfg.rotation_threshold, -cfg.rotation_weight * w, 0.0)
     proximity = np.zeros_like(w)
     if cfg.uses_proximity:
-        if gap_m is None:
-            raise ValueError("reward_terms: the proximity term is on and needs gap_m")
-        closeness = np.clip(1.0 - np.asarray(gap_m, np.float64) / cfg.proximity_radius_m,
-                            0.0, 1.0)
+        closeness = np.zeros_like(w)
+        if cfg.proximity_radius_m > 0:
+            if gap_m is None:
+                raise ValueError("reward_terms: the proximity term is on and needs gap_m")
+            closeness = np.clip(1.0 - np.asarray(gap_m, np.float64) / cfg.proximity_radius_m,
+                                0.0, 1.0)
+        if cfg.uses_static_proximity:
+            if static_gap_m is None:
+                raise ValueError("reward_terms: proximity_static_radius_m > 0 needs static_gap_m")
+            closeness = np.maximum(closeness, np.clip(
+                1.0 - np.asarray(static_gap_m, np.float64) / cfg.proximity_static_radius_m,
+                0.0, 1.0))
         proximity = -cfg.proximity_weight * closeness
     return {k: v.astype(np.float32) for k, v in
             (("goal", goal), ("collision", collision), ("rotation", rotation),

@@ -25,7 +25,7 @@ from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
 from envsim.mix import Curriculum, SceneMix, build_source, capacity
 from envsim.reward import TERMS, RewardConfig, reward_terms
-from envsim.route import Route
+from envsim.route import Route, closest_points
 from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
 from envsim.world import PARKED_GEOM_GROUP, TOP_VIEW_PX, agent_name, build_mjcf, wrap_angle
@@ -318,8 +318,9 @@ class SwarmEnv:
             reached |= (self._goal_dist() < r_goal) & moving & ~collided
         self._plan(active)
         progress = np.where(active, d_prev - self._path_m, 0.0)
-        gap = self._robot_gaps(active) if cfg.reward.uses_proximity else None
-        terms = reward_terms(cfg.reward, progress, reached, collided, w, gap)
+        gap = self._robot_gaps(active) if cfg.reward.proximity_radius_m > 0 else None
+        static_gap = self._static_gaps() if cfg.reward.uses_static_proximity else None
+        terms = reward_terms(cfg.reward, progress, reached, collided, w, gap, static_gap)
         for t in TERMS:
             terms[t][~active] = 0.0
         reward = sum(terms[t] for t in TERMS)
@@ -422,6 +423,15 @@ class SwarmEnv:
         d[~(which[:, None] & which[None, :])] = np.inf
         np.fill_diagonal(d, np.inf)
         return d.min(axis=1) - 2.0 * C.ROBOT_RADIUS_M
+
+    def _static_gaps(self) -> np.ndarray:
+        """Free space (metres) from each robot's body to the nearest arena wall or obstacle
+        surface (0 when touching)."""
+        xy = self._pose[:, :2]
+        gap = self.spec.arena_side_m / 2.0 - np.abs(xy).max(axis=1)
+        for o in self.spec.obstacles:
+            gap = np.minimum(gap, closest_points(o, xy)[0])
+        return np.maximum(gap - C.ROBOT_RADIUS_M, 0.0)
 
     def set_reward(self, reward: RewardConfig) -> None:
         """Use ``reward`` from the next step on (a curriculum stage's reward overrides)."""

@@ -14,6 +14,12 @@ It reads the bag with ``rosbags`` (pure Python; no ROS install), feeds every dep
 every message logged at or before ``t``, as the node's timer would. The sensor's geometry
 comes from ``--camera-info-topic`` (the first ``CameraInfo``) or ``--hfov`` [``--vfov``].
 
+A policy trained with a rig of cameras (``contract.views`` > 1) takes one ``--depth-topic``
+per view, in the rig's column order (the leftmost view first; the contract's
+``view_yaws_deg`` says where each camera must look), and one ``--camera-info-topic`` per view
+(or one for all, or ``--hfov`` for every view). Frame sets are formed as
+:class:`runtime.StreamController` says.
+
 Writes to ``--out``: ``commands.csv`` (``t_s``, bag time in seconds; ``linear_m_s``,
 ``angular_rad_s``, ``status``, ``frame_age_s``, ``goal_distance_m``, ``goal_bearing_rad``),
 ``commands.png`` (both velocities against time, stops shaded) and with ``--twist-bag`` a
@@ -25,6 +31,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from runtime import rosmsg
@@ -67,24 +74,26 @@ def _connection(reader, topic: str, types: tuple[str, ...], flag: str):
     return conns
 
 
-def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: str,
-           goal_topic: str, out: str | Path, *, camera_info_topic: str | None = None,
+def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str],
+           odom_topic: str, goal_topic: str, out: str | Path, *,
+           camera_info_topic: str | Sequence[str] | None = None,
            hfov_deg: float | None = None, vfov_deg: float | None = None,
            rate_hz: float | None = None, velocity_source: str = "command",
            method: str = "auto", pad: str = "edge", twist_bag: bool = False,
            cmd_topic: str = "/cmd_vel", plot: bool = True) -> list[Tick]:
-    """Replay ``bag`` through ``policy``; returns the ticks (also written under ``out``)."""
+    """Replay ``bag`` through ``policy``; returns the ticks (also written under ``out``).
+    ``depth_topic`` and ``camera_info_topic``: one per camera view of a rig."""
     AnyReader, typestore = _rosbags()
     bag = Path(bag)
     if not bag.exists():
         raise ReplayError(f"bag {str(bag)!r} does not exist (expected a rosbag2 directory)")
     model = Model(policy)
-    if model.contract.views > 1:
-        c = model.contract
-        raise ReplayError(
-            f"{str(policy)!r} sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg, "
-            f"{c.view_hfov_deg:g} deg each); the bag replay reads one depth topic. Drive it "
-            "with runtime.Policy, one frame per view (see runtime.policy)")
+    c = model.contract
+    depth_topics = _per_view([depth_topic] if isinstance(depth_topic, str) else depth_topic,
+                             "--depth-topic", c, str(policy), allow_one=False)
+    info_topics = None if camera_info_topic is None else _per_view(
+        [camera_info_topic] if isinstance(camera_info_topic, str) else camera_info_topic,
+        "--camera-info-topic", c, str(policy), allow_one=True)
     period_ns = round(1e9 * (model.contract.dt_s if rate_hz is None else 1.0 / rate_hz))
     if rate_hz is not None and not 0.1 <= rate_hz <= 1000:
         raise ReplayError(f"--rate {rate_hz!r}; allowed 0.1..1000 Hz")
@@ -96,13 +105,18 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: st
         tick_ns.append(t_ns)
 
     with AnyReader([bag], default_typestore=typestore) as reader:
-        depth_c = _connection(reader, depth_topic, (IMAGE,), "--depth-topic")
+        depth_c = [x for t in depth_topics
+                   for x in _connection(reader, t, (IMAGE,), "--depth-topic")]
+        view_of = {t: v for v, t in enumerate(depth_topics)}
         odom_c = _connection(reader, odom_topic, (ODOM,), "--odom-topic")
         goal_c = _connection(reader, goal_topic, (POSE,), "--goal-topic")
-        make_camera = _camera(reader, camera_info_topic, hfov_deg, vfov_deg)
-        ctl = StreamController(
-            lambda frame: Policy(model, make_camera(frame, model), method=method, pad=pad),
-            velocity_source)
+        make_cameras = _cameras(reader, info_topics, hfov_deg, vfov_deg, c.views)
+
+        def make_policy(frames):
+            cams = make_cameras([frames] if c.views == 1 else frames, model)
+            return Policy(model, cams[0] if c.views == 1 else cams, method=method, pad=pad)
+
+        ctl = StreamController(make_policy, velocity_source, views=c.views)
         odom_frame: str | None = None
         next_tick: int | None = None
         end = reader.end_time
@@ -114,8 +128,8 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: st
                 next_tick += period_ns
             msg = reader.deserialize(raw, conn.msgtype)
             stamp = rosmsg.stamp_s(msg.header) or t_ns * 1e-9
-            if conn.topic == depth_topic:
-                ctl.on_depth(rosmsg.image_to_array(msg), stamp)
+            if conn.topic in view_of:
+                ctl.on_depth(rosmsg.image_to_array(msg), stamp, view_of[conn.topic])
             elif conn.topic == odom_topic:
                 odom_frame = msg.header.frame_id
                 ctl.on_odometry(*rosmsg.odometry(msg), stamp)
@@ -127,7 +141,8 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: st
                           file=sys.stderr)
                 ctl.on_goal(*rosmsg.goal_xy(msg))
         if ctl.policy is None:
-            raise ReplayError(f"--depth-topic {depth_topic!r} has no messages")
+            raise ReplayError(f"--depth-topic {depth_topics[ctl.silent_views[0]]!r} has no "
+                              "messages")
         while next_tick <= end:
             tick(next_tick)
             next_tick += period_ns
@@ -141,33 +156,52 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str, odom_topic: st
     return ticks
 
 
-def _camera(reader, topic: str | None, hfov: float | None, vfov: float | None):
-    """A function of the first frame that gives the sensor's :class:`Camera`."""
-    if topic is not None:
+def _per_view(topics: Sequence[str], flag: str, c, policy: str, allow_one: bool) -> list[str]:
+    """``topics`` checked against the policy's views: one per view (or one for all)."""
+    topics = list(topics)
+    if len(set(topics)) != len(topics):
+        raise ReplayError(f"{flag} names a topic twice: {topics}")
+    if len(topics) == c.views or (allow_one and len(topics) == 1):
+        return topics * (c.views if len(topics) == 1 else 1)
+    if c.views == 1:
+        raise ReplayError(f"{policy!r} sees one camera; give one {flag}, not {len(topics)}")
+    raise ReplayError(
+        f"{policy!r} sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg from the "
+        f"heading, {c.view_hfov_deg:g} deg each, leftmost first): give {flag} once per view, "
+        f"in that order{' (or once for all)' if allow_one else ''}; got {len(topics)}")
+
+
+def _cameras(reader, topics: list[str] | None, hfov: float | None, vfov: float | None,
+             views: int):
+    """A function of the first frame of every view that gives each view's :class:`Camera`."""
+    if topics is not None:
         if hfov is not None or vfov is not None:
             raise ReplayError("give either --camera-info-topic or --hfov/--vfov, not both")
-        conns = _connection(reader, topic, (INFO,), "--camera-info-topic")
-        info = None
-        for conn, _, raw in reader.messages(connections=conns):
-            info = rosmsg.camera_from_info(reader.deserialize(raw, conn.msgtype))
-            break
-        if info is None:
-            raise ReplayError(f"--camera-info-topic {topic!r} has no messages")
-        return lambda frame, model: info
+        infos = {}
+        for topic in dict.fromkeys(topics):
+            conns = _connection(reader, topic, (INFO,), "--camera-info-topic")
+            for conn, _, raw in reader.messages(connections=conns):
+                infos[topic] = rosmsg.camera_from_info(reader.deserialize(raw, conn.msgtype))
+                break
+            if topic not in infos:
+                raise ReplayError(f"--camera-info-topic {topic!r} has no messages")
+        return lambda frames, model: [infos[t] for t in topics]
     if hfov is not None:
-        return lambda frame, model: Camera.from_fov(frame.shape[1], frame.shape[0], hfov, vfov)
+        return lambda frames, model: [Camera.from_fov(f.shape[1], f.shape[0], hfov, vfov)
+                                      for f in frames]
     if vfov is not None:
         raise ReplayError("--vfov needs --hfov")
-    return _default_camera
+    return lambda frames, model: [_default_camera(f, model) for f in frames]
 
 
 def _default_camera(frame, model: Model) -> Camera:
     c = model.contract
-    if frame.shape == (c.height, c.width):
-        return Camera.from_fov(c.width, c.height, c.hfov_deg)
+    if frame.shape == (c.height, c.view_width):
+        return Camera.from_fov(c.view_width, c.height, c.view_hfov_deg)
+    each = " each view's" if c.views > 1 else ""
     raise ReplayError(f"depth frames are {frame.shape[1]}x{frame.shape[0]}, not the "
-                      f"policy's {c.width}x{c.height}: give the sensor's --hfov (and --vfov) "
-                      "or --camera-info-topic")
+                      f"policy's{each} {c.view_width}x{c.height}: give the sensor's --hfov (and "
+                      "--vfov) or --camera-info-topic")
 
 
 def write_csv(ticks: list[Tick], tick_ns: list[int], path: Path) -> None:
@@ -234,12 +268,16 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="a rosbag2 directory")
     p.add_argument("--policy", required=True, help="an exported .onnx policy")
-    p.add_argument("--depth-topic", required=True, help="sensor_msgs/Image (16UC1 or 32FC1)")
+    p.add_argument("--depth-topic", required=True, action="append",
+                   help="sensor_msgs/Image (16UC1 or 32FC1); for a rig policy once per view, "
+                        "leftmost first")
     p.add_argument("--odom-topic", required=True, help="nav_msgs/Odometry")
     p.add_argument("--goal-topic", required=True,
                    help="geometry_msgs/PoseStamped in the odometry frame")
-    p.add_argument("--camera-info-topic", default=None, help="sensor_msgs/CameraInfo")
-    p.add_argument("--hfov", type=float, default=None, help="the sensor's horizontal FOV (deg)")
+    p.add_argument("--camera-info-topic", default=None, action="append",
+                   help="sensor_msgs/CameraInfo; for a rig once per view (or once for all)")
+    p.add_argument("--hfov", type=float, default=None,
+                   help="the sensor's horizontal FOV (deg; for a rig, every view's sensor's)")
     p.add_argument("--vfov", type=float, default=None,
                    help="its vertical FOV (deg; default: square pixels)")
     p.add_argument("--rate", type=float, default=None,

@@ -11,6 +11,11 @@ install (Humble or newer) with this package on the path, then::
 Parameters: ``policy`` (path), ``depth_topic``, ``camera_info_topic`` (or ``hfov_deg``),
 ``odom_topic`` (``/odom``), ``goal_topic`` (``/goal_pose``, a PoseStamped in the odometry
 frame), ``cmd_topic`` (``/cmd_vel``), ``rate_hz`` (10), ``velocity_from`` (``command``).
+
+A rig policy (``contract.views`` > 1) reads one depth topic per view, leftmost first:
+``-p depth_topics:="['/cam_left/depth/image_raw', '/cam_right/depth/image_raw']"`` and
+``camera_info_topics`` likewise (or ``hfov_deg`` for every view's sensor); frame sets are
+formed as :class:`runtime.StreamController` says.
 """
 
 from __future__ import annotations
@@ -32,16 +37,24 @@ class PolicyNode(Node):
             ("policy", "policy.onnx"), ("depth_topic", "/camera/depth/image_raw"),
             ("camera_info_topic", "/camera/depth/camera_info"), ("hfov_deg", 0.0),
             ("odom_topic", "/odom"), ("goal_topic", "/goal_pose"), ("cmd_topic", "/cmd_vel"),
-            ("rate_hz", 10.0), ("velocity_from", "command"))}
+            ("rate_hz", 10.0), ("velocity_from", "command"), ("depth_topics", [""]),
+            ("camera_info_topics", [""]))}
         self.model, self.hfov = Model(p["policy"]), p["hfov_deg"]
-        if self.model.contract.views > 1:
-            raise SystemExit(f"{p['policy']}: a policy of {self.model.contract.views} camera "
-                             "views needs one depth topic per view; this node reads one")
-        self.camera: Camera | None = None
-        self.ctl = StreamController(self.make_policy, p["velocity_from"])
+        views = self.model.contract.views
+        depth = [t for t in p["depth_topics"] if t] or [p["depth_topic"]]
+        info = [t for t in p["camera_info_topics"] if t] or [p["camera_info_topic"]] * len(depth)
+        if len(depth) != views or len(info) != views:
+            raise SystemExit(f"{p['policy']} sees {views} camera view(s) (yaws "
+                             f"{list(self.model.contract.view_yaws_deg)} deg, leftmost first): "
+                             f"give {views} depth_topics and camera_info_topics (got "
+                             f"{len(depth)} and {len(info)})")
+        self.cameras: list[Camera | None] = [None] * views
+        self.ctl = StreamController(self.make_policy, p["velocity_from"], views=views)
         self.pub = self.create_publisher(Twist, p["cmd_topic"], 10)
-        self.create_subscription(CameraInfo, p["camera_info_topic"], self.on_info, 1)
-        self.create_subscription(Image, p["depth_topic"], self.on_depth, qos_profile_sensor_data)
+        for v, (d, i) in enumerate(zip(depth, info, strict=True)):
+            self.create_subscription(CameraInfo, i, lambda m, v=v: self.on_info(m, v), 1)
+            self.create_subscription(Image, d, lambda m, v=v: self.on_depth(m, v),
+                                     qos_profile_sensor_data)
         self.create_subscription(Odometry, p["odom_topic"], self.on_odom, 10)
         self.create_subscription(PoseStamped, p["goal_topic"], self.on_goal, 10)
         self.create_timer(1.0 / p["rate_hz"], self.on_timer)
@@ -49,17 +62,19 @@ class PolicyNode(Node):
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def on_info(self, msg: CameraInfo) -> None:
-        self.camera = self.camera or rosmsg.camera_from_info(msg)
+    def on_info(self, msg: CameraInfo, view: int) -> None:
+        self.cameras[view] = self.cameras[view] or rosmsg.camera_from_info(msg)
 
-    def make_policy(self, frame) -> Policy:
-        h, w = frame.shape
-        return Policy(self.model, self.camera or Camera.from_fov(w, h, self.hfov))
+    def make_policy(self, frames) -> Policy:
+        frames = [frames] if len(self.cameras) == 1 else frames
+        cams = [c or Camera.from_fov(f.shape[1], f.shape[0], self.hfov)
+                for c, f in zip(self.cameras, frames, strict=True)]
+        return Policy(self.model, cams[0] if len(cams) == 1 else cams)
 
-    def on_depth(self, msg: Image) -> None:
-        if self.camera is None and self.hfov <= 0:
-            return  # wait for CameraInfo (or set hfov_deg)
-        self.ctl.on_depth(rosmsg.image_to_array(msg), rosmsg.stamp_s(msg.header))
+    def on_depth(self, msg: Image, view: int) -> None:
+        if self.cameras[view] is None and self.hfov <= 0:
+            return  # wait for this view's CameraInfo (or set hfov_deg)
+        self.ctl.on_depth(rosmsg.image_to_array(msg), rosmsg.stamp_s(msg.header), view)
 
     def on_odom(self, msg: Odometry) -> None:
         self.ctl.on_odometry(*rosmsg.odometry(msg), rosmsg.stamp_s(msg.header))

@@ -9,6 +9,12 @@ shells around it, so what the replay tests is what the node runs.
 
 It commands a stop when it has no goal, no odometry, or odometry older than the policy's
 ``stale_after_s``, besides the policy's own stops (no frame, stale frame, goal reached).
+
+A rig of cameras (``views`` > 1, one depth topic per view) is synchronised the simple way a
+rig of identical cameras at one rate allows: a tick uses a new frame set only when every view
+has sent a frame since the set before; it takes each view's newest, and the set's time is the
+oldest of their stamps, so a camera that dies makes the policy stale (and stop) as a single
+sensor's death does. Until then the last command is held.
 """
 
 from __future__ import annotations
@@ -43,18 +49,30 @@ class StreamController:
             first depth frame (when the sensor's size is known only then).
         velocity_source: ``"command"`` (default: the policy's last command is its previous
             velocity, as in training) or ``"odometry"`` (the measured twist).
+        views: the policy's camera views (``contract.views``; taken from ``policy`` when it
+            is a :class:`Policy`). For a rig the function gets the first frame of every view,
+            as a list in column order.
     """
 
     def __init__(self, policy: Policy | Callable[[np.ndarray], Policy],
-                 velocity_source: str = "command"):
+                 velocity_source: str = "command", views: int | None = None):
         if velocity_source not in VELOCITY_SOURCES:
             raise ValueError(f"velocity_source={velocity_source!r}; allowed: "
                              f"{' | '.join(VELOCITY_SOURCES)}")
         self.policy: Policy | None = policy if isinstance(policy, Policy) else None
         self._make = None if isinstance(policy, Policy) else policy
+        if self.policy is not None:
+            if views not in (None, self.policy.contract.views):
+                raise ValueError(f"views={views!r}, but the policy sees "
+                                 f"{self.policy.contract.views} camera views")
+            views = self.policy.contract.views
+        if isinstance(views, bool) or not isinstance(views, int | None) or (views or 1) < 1:
+            raise ValueError(f"views={views!r}; must be an int >= 1")
+        self.views = views or 1
         self.velocity_source = velocity_source
-        self._frame: np.ndarray | None = None
-        self._frame_s: float | None = None
+        self._frames: list[np.ndarray | None] = [None] * self.views  # new since the last set
+        self._stamps: list[float | None] = [None] * self.views
+        self._first: list[np.ndarray | None] = [None] * self.views  # for the policy factory
         self._odom: tuple[float, float, float, float, float] | None = None
         self._odom_s: float | None = None
         self._goal: tuple[float, float] | None = None
@@ -63,13 +81,36 @@ class StreamController:
         """Forget everything (a new run)."""
         if self.policy is not None:
             self.policy.reset()
-        self._frame = self._frame_s = self._odom = self._odom_s = self._goal = None
+        self._odom = self._odom_s = self._goal = None
+        self._frames = [None] * self.views
+        self._stamps = [None] * self.views
 
-    def on_depth(self, frame: np.ndarray, stamp_s: float) -> None:
-        """A depth frame taken at ``stamp_s``; only the newest before a tick is used."""
+    def on_depth(self, frame: np.ndarray, stamp_s: float, view: int = 0) -> None:
+        """A depth frame taken at ``stamp_s`` (by view ``view`` of a rig, 0 = the leftmost);
+        only the newest before a tick is used."""
+        if isinstance(view, bool) or not isinstance(view, int) or not 0 <= view < self.views:
+            raise ValueError(f"view={view!r}; this controller has {self.views} view(s), "
+                             f"allowed 0..{self.views - 1}")
         if self.policy is None:
-            self.policy = self._make(frame)
-        self._frame, self._frame_s = frame, float(stamp_s)
+            self._first[view] = frame if self._first[view] is None else self._first[view]
+            if all(f is not None for f in self._first):
+                self.policy = self._make(self._first[0] if self.views == 1
+                                         else list(self._first))
+        self._frames[view], self._stamps[view] = frame, float(stamp_s)
+
+    @property
+    def silent_views(self) -> list[int]:
+        """The views that have sent no frame yet (the policy is made when none is left)."""
+        return [v for v, f in enumerate(self._first) if f is None and self.policy is None]
+
+    def _take(self) -> tuple[np.ndarray | list[np.ndarray] | None, float | None]:
+        """The new frame (for a rig: frame set, stamped with its oldest frame) if there is one;
+        a frame is used once."""
+        if any(f is None for f in self._frames):
+            return None, None  # nothing new, or not every view yet: hold
+        frames, stamp = list(self._frames), min(self._stamps)
+        self._frames = [None] * self.views
+        return (frames[0] if self.views == 1 else frames), stamp
 
     def on_odometry(self, x: float, y: float, yaw: float, linear: float, angular: float,
                     stamp_s: float) -> None:
@@ -86,8 +127,7 @@ class StreamController:
         p = self.policy
         if p is None:
             return Tick(now_s, Command(0.0, 0.0), "no_frame", None, None, None)
-        frame, frame_s = self._frame, self._frame_s
-        self._frame = None  # a frame is used once
+        frame, frame_s = self._take()
         if self._goal is None or self._odom is None:
             self._keep(frame, frame_s)  # the history goes on while we wait
             return self._stop(now_s, "no_goal" if self._goal is None else "no_odometry")

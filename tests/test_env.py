@@ -192,6 +192,36 @@ def test_proximity_penalty_grows_as_free_space_shrinks():
             envsim.RewardConfig(**bad)
 
 
+def test_static_proximity_counts_walls_and_obstacles_at_their_own_radius():
+    # a swap past one cylinder at the centre: robot 0 beside it, robot 1 beside an arena wall
+    scene = dict(box_fraction=0.0, offset_m=0.0, obstacle_size_m=0.5)
+    env = envsim.SwarmEnv.from_overrides("swap", seed=0, collision_ends="agent",
+                                         proximity_radius_m=0.6, proximity_weight=0.5,
+                                         proximity_static_radius_m=0.3, **scene)
+    env.reset(seed=0)
+    (cylinder,) = env.spec.obstacles
+    np.testing.assert_allclose(cylinder.center, [0.0, 0.0], atol=1e-9)
+    half = env.spec.arena_side_m / 2.0
+    env._pose[0] = [-(cylinder.radius_m + C.ROBOT_RADIUS_M + 0.15), 0.0, 0.0]  # 0.15 m free
+    env._pose[1] = [0.0, half - C.ROBOT_RADIUS_M - 0.06, 0.0]  # 0.06 m to the wall
+    out = env.step(np.zeros((2, 2)))
+    np.testing.assert_allclose(out.terms["proximity"], [-0.5 * 0.5, -0.5 * 0.8], atol=1e-5)
+    np.testing.assert_allclose(out.reward, sum(out.terms.values()), atol=1e-6)
+    # 0.35 m from a wall is beyond the static radius: nothing, though < proximity_radius_m
+    env.reset(seed=0)
+    env._pose[0] = [0.0, half - 1.0, 0.0]
+    env._pose[1] = [0.0, -half + C.ROBOT_RADIUS_M + 0.35, 0.0]
+    assert not env.step(np.zeros((2, 2))).terms["proximity"].any()
+    # robots only (the default): the wall costs nothing
+    env2 = envsim.SwarmEnv.from_overrides("swap", seed=0, collision_ends="agent",
+                                          proximity_radius_m=0.6, proximity_weight=0.5, **scene)
+    env2.reset(seed=0)
+    env2._pose[1] = [0.0, half - C.ROBOT_RADIUS_M - 0.06, 0.0]
+    assert env2.step(np.zeros((2, 2))).terms["proximity"][1] == 0.0
+    with pytest.raises(ValueError, match="proximity_static_radius_m"):
+        envsim.RewardConfig(proximity_static_radius_m=2.5)
+
+
 def test_goal_reward_and_termination():
     env = envsim.make_env("square", seed=0)
     env.reset(seed=0)

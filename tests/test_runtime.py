@@ -23,6 +23,7 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from bagfiles import T0_NS, write_bag  # tests/bagfiles.py
 
 import envsim
 import runtime
@@ -38,7 +39,6 @@ from runtime.contract import KEY_CONFIG, KEY_CONTRACT, KEY_FORMAT
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
 SQUARE = ROOT / "policies" / "square_v1.pt"
-T0_NS = 1_700_000_000_000_000_000  # bag times: a realistic epoch, so float seconds are tested
 
 
 @pytest.fixture(scope="module")
@@ -423,69 +423,6 @@ def test_stale_or_missing_frames_command_a_stop(square_onnx):
 # --------------------------------------------------------------------------- bag replay
 
 
-def _write_bag(path: Path, track: dict, gap_s: float = 1.0) -> None:
-    """robot_0's episode as a rosbag2: 16UC1 and 32FC1 depth, CameraInfo, odometry, a goal;
-    then ``gap_s`` of odometry without frames (a camera that died)."""
-    from rosbags.rosbag2 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    ts = get_typestore(Stores.ROS2_HUMBLE)
-    T = ts.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    Image, Info = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CameraInfo"]
-    Odom, PoseStamped = T["nav_msgs/msg/Odometry"], T["geometry_msgs/msg/PoseStamped"]
-    P, Q = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
-    Pose, PoseCov = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/PoseWithCovariance"]
-    V3, Tw = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Twist"]
-    TwCov, ROI = T["geometry_msgs/msg/TwistWithCovariance"], T["sensor_msgs/msg/RegionOfInterest"]
-
-    def header(t_ns: int, frame: str):
-        return Header(stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id=frame)
-
-    fx = 40.0 / math.tan(math.radians(30.0))
-    with Writer(path, version=9) as w:
-        c16 = w.add_connection("/camera/depth/image_raw", Image.__msgtype__, typestore=ts)
-        c32 = w.add_connection("/camera/depth/image_m", Image.__msgtype__, typestore=ts)
-        ci = w.add_connection("/camera/depth/camera_info", Info.__msgtype__, typestore=ts)
-        co = w.add_connection("/odom", Odom.__msgtype__, typestore=ts)
-        cg = w.add_connection("/goal_pose", PoseStamped.__msgtype__, typestore=ts)
-
-        def put(conn, t_ns, msg):
-            w.write(conn, t_ns, ts.serialize_cdr(msg, msg.__msgtype__))
-
-        gx, gy = track["goal"][0]
-        put(cg, T0_NS, PoseStamped(header=header(T0_NS, "odom"), pose=Pose(
-            position=P(x=gx, y=gy, z=0.0), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
-        put(ci, T0_NS, Info(header=header(T0_NS, "camera"), height=64, width=80,
-                            distortion_model="plumb_bob", d=np.zeros(5),
-                            k=np.array([fx, 0, 39.5, 0, fx, 31.5, 0, 0, 1.0]),
-                            r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0,
-                            roi=ROI(x_offset=0, y_offset=0, height=0, width=0,
-                                    do_rectify=False)))
-        n = len(track["frame_mm"])
-        steps = n + round(gap_s * 10)
-        for k in range(steps):
-            t = T0_NS + k * 100_000_000
-            if k < n:
-                f = track["frame_mm"][k]
-                put(c16, t, Image(header=header(t, "camera"), height=64, width=80,
-                                  encoding="16UC1", is_bigendian=0, step=160,
-                                  data=f.astype("<u2").view(np.uint8).ravel()))
-                m = envsim.depth_mm_to_m(f)
-                put(c32, t, Image(header=header(t, "camera"), height=64, width=80,
-                                  encoding="32FC1", is_bigendian=0, step=320,
-                                  data=m.astype("<f4").view(np.uint8).ravel()))
-            x, y, yaw = track["pose"][min(k, n - 1)]
-            v = track["velocity"][min(k, n - 1)]
-            put(co, t, Odom(header=header(t, "odom"), child_frame_id="base_link",
-                            pose=PoseCov(pose=Pose(position=P(x=x, y=y, z=0.0), orientation=Q(
-                                x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
-                                covariance=np.zeros(36)),
-                            twist=TwCov(twist=Tw(linear=V3(x=float(v[0]), y=0.0, z=0.0),
-                                                 angular=V3(x=0.0, y=0.0, z=float(v[1]))),
-                                        covariance=np.zeros(36))))
-
-
 def test_bag_write_and_replay_reproduces_the_simulated_commands(square_onnx, recorded,
                                                                 tmp_path):
     from rosbags.highlevel import AnyReader
@@ -495,7 +432,7 @@ def test_bag_write_and_replay_reproduces_the_simulated_commands(square_onnx, rec
     track = recorded["track"]
     n = len(track["action"])
     bag = tmp_path / "episode_bag"
-    _write_bag(bag, track)
+    write_bag(bag, track)
     out16, out32 = tmp_path / "r16", tmp_path / "r32"
     base = [str(bag), "--policy", str(square_onnx["path"]), "--odom-topic", "/odom",
             "--goal-topic", "/goal_pose"]
@@ -539,7 +476,7 @@ def test_replay_errors(square_onnx, recorded, tmp_path, capsys):
     from runtime import replay
 
     bag = tmp_path / "b"
-    _write_bag(bag, {k: v[:3] for k, v in recorded["track"].items()}, gap_s=0.0)
+    write_bag(bag, {k: v[:3] for k, v in recorded["track"].items()}, gap_s=0.0)
     args = [str(bag), "--policy", str(square_onnx["path"]), "--odom-topic", "/odom",
             "--goal-topic", "/goal_pose", "--out", str(tmp_path / "o")]
     assert replay.main([*args, "--depth-topic", "/nope"]) == 2

@@ -267,3 +267,104 @@ def envsim_up(quat: np.ndarray) -> float:
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, quat)
     return float(mat.reshape(3, 3)[2, 1])
+
+
+# --------------------------------------------------------------------------- bag replay
+
+
+@pytest.fixture(scope="module")
+def rig_track(rig_onnx) -> dict:
+    """robot_0 of the square driven by the rig's torch net: newest frame, pose, goal, velocity
+    and (clipped) action at every step until it leaves or 40 steps pass."""
+    pol = E.load_policy(rig_onnx["src"])
+    env = envsim.SwarmEnv(E.resolve_scenario("square"), E._env_config(pol.train_config, 400),
+                          seed=3)
+    o = env.reset(seed=11)
+    track = {k: [] for k in ("frame_mm", "pose", "goal", "velocity", "action")}
+    while env.alive[0] and len(track["action"]) < 40:
+        with torch.no_grad():
+            act, _, _ = pol.net.act(envsim.depth_mm_to_m(o.depth_mm), o.velocity, o.goal,
+                                    deterministic=True)
+        track["frame_mm"].append(o.depth_mm[0, -1].copy())
+        track["pose"].append(env.poses()[0])
+        track["goal"].append(env.goals[0].copy())
+        track["velocity"].append(o.velocity[0].copy())
+        track["action"].append(env.check_actions(act.numpy())[0])
+        o = env.step(act.numpy()).obs
+    env.close()
+    return {k: np.asarray(v) for k, v in track.items()}
+
+
+def test_the_bag_replay_drives_a_rig_from_one_depth_topic_per_view(rig_onnx, rig_track,
+                                                                   tmp_path, capsys):
+    import csv
+
+    from bagfiles import write_bag
+    from runtime import replay
+
+    n = len(rig_track["action"])
+    assert n >= 20 and np.abs(rig_track["action"][:, 0]).max() > 0.05  # it drove somewhere
+    bag = tmp_path / "rig_bag"
+    # then view 1 dies while view 0 goes on: a rig with a dead camera must not drive
+    write_bag(bag, rig_track, gap_s=1.0, views=2, view_hfov_deg=100.0, live_in_gap=(0,))
+    base = [str(bag), "--policy", str(rig_onnx["path"]), "--odom-topic", "/odom",
+            "--goal-topic", "/goal_pose", "--no-plot"]
+    views = ["--depth-topic", "/camera0/depth/image_raw", "--depth-topic",
+             "/camera1/depth/image_raw"]
+    info = ["--camera-info-topic", "/camera0/depth/camera_info", "--camera-info-topic",
+            "/camera1/depth/camera_info"]
+    assert replay.main([*base, *views, *info, "--out", str(tmp_path / "a")]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "a" / "commands.csv")))
+    assert len(rows) == n + 10 and [r["status"] for r in rows[:n]] == ["ok"] * n
+    got = np.array([[float(r["linear_m_s"]), float(r["angular_rad_s"])] for r in rows])
+    err = np.abs(got[:n] - rig_track["action"]).max()
+    print(f"rig replay vs simulated torch actions over {n} steps: max |diff| = {err:.3g}")
+    assert err <= 1e-4
+    tail = [(r["status"], float(r["frame_age_s"])) for r in rows[n:]]
+    assert all(s == "held" for s, age in tail if age < 0.45)
+    assert all(s == "stale" for s, age in tail if age > 0.55) and tail[-1][0] == "stale"
+    # the policy's own view size needs no camera info; one sensor FOV for both views is alike
+    assert replay.main([*base, *views, "--out", str(tmp_path / "b")]) == 0
+    assert replay.main([*base, "--depth-topic", "/camera0/depth/image_m", "--depth-topic",
+                        "/camera1/depth/image_m", "--hfov", "100", "--out",
+                        str(tmp_path / "c")]) == 0
+    for other in ("b", "c"):
+        again = list(csv.DictReader(open(tmp_path / other / "commands.csv")))
+        assert [(r["linear_m_s"], r["status"]) for r in again] == [
+            (r["linear_m_s"], r["status"]) for r in rows]
+    # the views swapped: the replay runs, and drives otherwise (the order matters)
+    assert replay.main([*base, *views[2:], *views[:2], "--out", str(tmp_path / "d")]) == 0
+    swapped = list(csv.DictReader(open(tmp_path / "d" / "commands.csv")))
+    assert [r["angular_rad_s"] for r in swapped[:n]] != [r["angular_rad_s"] for r in rows[:n]]
+    capsys.readouterr()
+    # one depth topic for two views, or a topic twice, is refused by name
+    assert replay.main([*base, *views[:2], "--out", str(tmp_path / "e")]) == 2
+    err_text = capsys.readouterr().err
+    assert "sees 2 camera views (yaws [50.0, -50.0] deg" in err_text
+    assert "give --depth-topic once per view" in err_text and "got 1" in err_text
+    assert replay.main([*base, *views[:2], *views[:2], "--out", str(tmp_path / "e")]) == 2
+    assert "names a topic twice" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
+
+
+def test_a_rig_stream_waits_for_every_view_and_refuses_a_view_it_lacks(rig_onnx):
+    from runtime import StreamController
+
+    frame = np.full((40, 48), 3000, np.uint16)
+    made = []
+    ctl = StreamController(lambda frames: made.append(frames) or runtime.load(
+        rig_onnx["path"]), views=2)
+    ctl.on_goal(3.0, 0.0)
+    ctl.on_odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    ctl.on_depth(frame, 0.0, view=0)
+    assert ctl.policy is None and ctl.silent_views == [1]
+    assert ctl.tick(0.05).status == "no_frame"
+    ctl.on_depth(frame + 1, 0.02, view=1)  # the policy is made from each view's first frame
+    assert len(made) == 1 and [int(f[0, 0]) for f in made[0]] == [3000, 3001]
+    assert ctl.tick(0.1).status == "ok"
+    ctl.on_depth(frame, 0.12, view=0)  # only one view since: the last command is held
+    assert ctl.tick(0.2).status == "held"
+    with pytest.raises(ValueError, match=r"view=2; this controller has 2 view\(s\), allowed 0..1"):
+        ctl.on_depth(frame, 0.3, view=2)
+    with pytest.raises(ValueError, match="the policy sees 2 camera views"):
+        StreamController(runtime.load(rig_onnx["path"]), views=1)
