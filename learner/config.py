@@ -352,11 +352,15 @@ def default() -> TrainConfig:
       Section 4 of the paper asks for random scenarios for the same reason. From 2.5M to
       4.5M the ``careful`` stage: the same scenes weighted toward dense circles and doors,
       collisions -25 instead of -15 and a near-miss (proximity) penalty below 0.4 m; release
-      3, trained without it, failed mostly by collisions (31 % -> 16 %). From 4.5M to the end
-      (6.5M, ~2.8 h on 2 cores: the rig costs ~1.3x per agent-step) the ``cautious`` stage:
-      collisions -30 and the near-miss penalty from 0.6 m at weight 0.5, because release 5
-      (which ended at 6M) still lost 15-23 % of robots on circles of 10-16 to collisions,
-      never to timeouts.
+      3, trained without it, failed mostly by collisions (31 % -> 16 %). From 4.5M to 5.5M
+      the ``cautious`` stage: collisions -30 and the near-miss penalty from 0.6 m at weight
+      0.5, because release 5 (which ended at 6M) still lost 15-23 % of robots on circles of
+      10-16 to collisions, never to timeouts. From 5.5M to the end (6.5M, ~2.8 h on 2 cores:
+      the rig costs ~1.3x per agent-step) the ``doors`` stage: bottlenecks weighted 4 instead
+      of 2 (``generalist_doors.toml``) and walls and obstacles in the near-miss term below
+      0.3 m (``proximity_static_radius_m``), because release 7 took doors at full speed and
+      half its bottleneck collisions were with the wall (release 8 fine-tuned release 7 so:
+      bottleneck 94.5 % -> 100 %).
     - a rig of two 100-degree depth cameras turned +-50 degrees, 80 x 40 px each, side by
       side in one 160 x 40 image (``DEFAULT_CAMERA``; release 6 had one 120-degree camera at
       120 x 40, the paper 60 degrees at 80 x 64, kept by ``paper``): release 6's circle

@@ -103,14 +103,24 @@ def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
 @pytest.mark.parametrize("name", ["curriculum", "curriculum_rig"])
 def test_the_default_curricula_end_in_ever_more_careful_stages(name):
     cur = envsim.build_source(name)
-    assert [st.label for st in cur.stages] == ["starter", "generalist", "careful", "cautious"]
+    labels = ["starter", "generalist", "careful", "cautious"]
+    assert [st.label for st in cur.stages] == labels + (["doors"] if name == "curriculum_rig"
+                                                        else [])
     base = envsim.RewardConfig()
-    careful, cautious = (st.reward_config(base) for st in cur.stages[2:])
+    careful, cautious = (st.reward_config(base) for st in cur.stages[2:4])
     assert careful.uses_proximity and careful.collision_reward < base.collision_reward
     assert cautious.collision_reward < careful.collision_reward
     assert cautious.proximity_radius_m > careful.proximity_radius_m
     assert cur.stages[2].until_agent_steps < C.default().run.total_steps
     assert cur.max_robots == 20
+    assert not cautious.uses_static_proximity
+    if name == "curriculum_rig":  # the last stage: doors weighted up, walls count as near misses
+        doors = cur.stages[4].reward_config(base)
+        assert doors.uses_static_proximity and doors.proximity_static_radius_m < 0.6
+        assert cur.stages[3].until_agent_steps < C.default().run.total_steps
+        weights = {s.label: s.weight for s in envsim.build_source("generalist_doors").entries}
+        crowds = {s.label: s.weight for s in envsim.build_source("generalist_crowds").entries}
+        assert weights["bottleneck"] > crowds["bottleneck"]
 
 
 @pytest.mark.slow

@@ -300,6 +300,7 @@ def test_the_bag_replay_drives_a_rig_from_one_depth_topic_per_view(rig_onnx, rig
     import csv
 
     from bagfiles import write_bag
+
     from runtime import replay
 
     n = len(rig_track["action"])
