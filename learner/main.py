@@ -297,12 +297,29 @@ def actor_env_vars(cfg: C.TrainConfig) -> dict[str, str]:
             "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
 
 
+NARROW_VIEW_DEG = 60.0
+
+
+def rig_note(camera) -> str | None:
+    """A warning for a rig whose views are narrower than one ordinary depth camera: what
+    ``--set env.camera.hfov_deg=87`` on the default preset's two-view rig gives, when one
+    87-degree camera was meant."""
+    if camera.views > 1 and camera.view_hfov_deg < NARROW_VIEW_DEG:
+        return (f"env.camera.hfov_deg={camera.hfov_deg:g} with views={camera.views} trains a rig "
+                f"of {camera.views} views of {camera.view_hfov_deg:g} deg each (hfov_deg is the "
+                "whole rig's); for one camera of that FOV add --set env.camera.views=1")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args, cfg, env_cfg, spec, device, state, init = validate(argv)
     except C.ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    note = rig_note(env_cfg.camera)
+    if note:
+        print(f"[warn] {note}", file=sys.stderr)
     if args.print_config:
         print(C.dumps(cfg), end="")
         return 0

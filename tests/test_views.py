@@ -369,3 +369,16 @@ def test_a_rig_stream_waits_for_every_view_and_refuses_a_view_it_lacks(rig_onnx)
         ctl.on_depth(frame, 0.3, view=2)
     with pytest.raises(ValueError, match="the policy sees 2 camera views"):
         StreamController(runtime.load(rig_onnx["path"]), views=1)
+
+
+def test_narrowing_the_default_rig_without_views_1_warns_by_name(capsys):
+    assert train(["--print-config", "--set", "env.camera.hfov_deg=87"]) == 0
+    err = capsys.readouterr().err
+    assert "[warn] env.camera.hfov_deg=87 with views=2 trains a rig of 2 views of 43.5 deg" in err
+    assert "--set env.camera.views=1" in err
+    for flags in ([], ["--preset", "paper"]):  # the default rig, the paper's one camera
+        assert train(["--print-config", *flags]) == 0
+        assert "[warn]" not in capsys.readouterr().err
+    assert train(["--print-config", "--set", "env.camera.hfov_deg=87", "--set",
+                  "env.camera.views=1", "--set", "env.camera.width=120"]) == 0
+    assert "[warn]" not in capsys.readouterr().err
