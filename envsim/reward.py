@@ -18,8 +18,9 @@
   signal for crowds where collisions alone are rare and late. With
   ``proximity_static_radius_m`` > 0 walls and obstacles count too: the closeness is the larger
   of ``1 - gap / proximity_radius_m`` to the nearest robot and ``1 - gap_static /
-  proximity_static_radius_m`` to the nearest wall or obstacle surface (its own, smaller radius,
-  so that a robot centred in a door or corridor pays nothing), at the same weight.
+  proximity_static_radius_m`` to the nearest wall or obstacle surface (its own radius, set
+  below what a robot centred in a door or corridor has, so that passing one costs nothing), at
+  the same weight.
 """
 
 from __future__ import annotations

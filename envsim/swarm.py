@@ -319,7 +319,8 @@ class SwarmEnv:
             reached |= (self._goal_dist() < r_goal) & moving & ~collided
         self._plan(active)
         progress = np.where(active, d_prev - self._path_m, 0.0)
-        gap = self._robot_gaps(active) if cfg.reward.proximity_radius_m > 0 else None
+        gap = (self._robot_gaps(active) if cfg.reward.uses_proximity
+               and cfg.reward.proximity_radius_m > 0 else None)
         static_gap = self._static_gaps() if cfg.reward.uses_static_proximity else None
         terms = reward_terms(cfg.reward, progress, reached, collided, w, gap, static_gap)
         for t in TERMS:

@@ -141,7 +141,7 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
                           file=sys.stderr)
                 ctl.on_goal(*rosmsg.goal_xy(msg))
         if ctl.policy is None:
-            raise ReplayError(f"--depth-topic {depth_topics[ctl.silent_views[0]]!r} has no "
+            raise ReplayError(f"--depth-topic {depth_topics[ctl.waiting_views[0]]!r} has no "
                               "messages")
         while next_tick <= end:
             tick(next_tick)
@@ -159,6 +159,8 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
 def _per_view(topics: Sequence[str], flag: str, c, policy: str, allow_one: bool) -> list[str]:
     """``topics`` checked against the policy's views: one per view (or one for all)."""
     topics = list(topics)
+    if allow_one and len(set(topics)) == 1:
+        topics = topics[:1]  # one camera-info topic for every view, however often named
     if len(set(topics)) != len(topics):
         raise ReplayError(f"{flag} names a topic twice: {topics}")
     if len(topics) == c.views or (allow_one and len(topics) == 1):

@@ -42,12 +42,19 @@ class PolicyNode(Node):
         self.model, self.hfov = Model(p["policy"]), p["hfov_deg"]
         views = self.model.contract.views
         depth = [t for t in p["depth_topics"] if t] or [p["depth_topic"]]
-        info = [t for t in p["camera_info_topics"] if t] or [p["camera_info_topic"]] * len(depth)
+        info = [t for t in p["camera_info_topics"] if t]
+        if not info and len(depth) > 1 and self.hfov <= 0:
+            raise SystemExit("depth_topics names several cameras: give camera_info_topics (one "
+                             "per view, or one for all) or hfov_deg")
+        info = info or [p["camera_info_topic"]]
+        info = info * len(depth) if len(info) == 1 else info
+        if len(set(depth)) != len(depth):
+            raise SystemExit(f"depth_topics names a topic twice: {depth}")
         if len(depth) != views or len(info) != views:
             raise SystemExit(f"{p['policy']} sees {views} camera view(s) (yaws "
                              f"{list(self.model.contract.view_yaws_deg)} deg, leftmost first): "
-                             f"give {views} depth_topics and camera_info_topics (got "
-                             f"{len(depth)} and {len(info)})")
+                             f"give {views} depth_topics and camera_info_topics (or one "
+                             f"camera_info_topic for all); got {len(depth)} and {len(info)}")
         self.cameras: list[Camera | None] = [None] * views
         self.ctl = StreamController(self.make_policy, p["velocity_from"], views=views)
         self.pub = self.create_publisher(Twist, p["cmd_topic"], 10)
@@ -73,7 +80,9 @@ class PolicyNode(Node):
 
     def on_depth(self, msg: Image, view: int) -> None:
         if self.cameras[view] is None and self.hfov <= 0:
-            return  # wait for this view's CameraInfo (or set hfov_deg)
+            self.get_logger().warn(f"view {view}: waiting for its CameraInfo (or set hfov_deg)",
+                                   throttle_duration_sec=5.0)
+            return
         self.ctl.on_depth(rosmsg.image_to_array(msg), rosmsg.stamp_s(msg.header), view)
 
     def on_odom(self, msg: Odometry) -> None:

@@ -81,27 +81,48 @@ class StreamController:
         """Forget everything (a new run)."""
         if self.policy is not None:
             self.policy.reset()
+        else:
+            self._first = [None] * self.views
         self._odom = self._odom_s = self._goal = None
         self._frames = [None] * self.views
         self._stamps = [None] * self.views
 
-    def on_depth(self, frame: np.ndarray, stamp_s: float, view: int = 0) -> None:
-        """A depth frame taken at ``stamp_s`` (by view ``view`` of a rig, 0 = the leftmost);
-        only the newest before a tick is used."""
+    def on_depth(self, frame, stamp_s: float, view: int | None = None) -> None:
+        """A depth frame taken at ``stamp_s`` by view ``view`` of a rig (0 = the leftmost;
+        None: the only view, or for a rig a whole set, a list of one frame per view or the
+        side-by-side image). Only a view's newest frame by stamp is used: one stamped no later
+        than the view's last is dropped (a late message cannot displace a newer frame)."""
+        if view is None and self.views > 1:
+            frames = (np.split(frame, self.views, axis=1)
+                      if isinstance(frame, np.ndarray) and frame.ndim == 2 else list(frame))
+            if len(frames) != self.views:
+                raise ValueError(f"a frame set of {len(frames)} frames; this controller has "
+                                 f"{self.views} views")
+            for v, f in enumerate(frames):
+                self.on_depth(f, stamp_s, v)
+            return
+        view = 0 if view is None else view
         if isinstance(view, bool) or not isinstance(view, int) or not 0 <= view < self.views:
             raise ValueError(f"view={view!r}; this controller has {self.views} view(s), "
                              f"allowed 0..{self.views - 1}")
+        stamp_s = float(stamp_s)
+        last = self._stamps[view]
+        if last is not None and stamp_s <= last:
+            return
         if self.policy is None:
             self._first[view] = frame if self._first[view] is None else self._first[view]
             if all(f is not None for f in self._first):
                 self.policy = self._make(self._first[0] if self.views == 1
                                          else list(self._first))
-        self._frames[view], self._stamps[view] = frame, float(stamp_s)
+        self._frames[view], self._stamps[view] = frame, stamp_s
 
     @property
-    def silent_views(self) -> list[int]:
-        """The views that have sent no frame yet (the policy is made when none is left)."""
-        return [v for v, f in enumerate(self._first) if f is None and self.policy is None]
+    def waiting_views(self) -> list[int]:
+        """The views the next frame set still waits for: those with no frame since the last
+        set (before the policy is made: those that have sent none yet). A camera that died
+        stays in it."""
+        pending = self._first if self.policy is None else self._frames
+        return [v for v, f in enumerate(pending) if f is None]
 
     def _take(self) -> tuple[np.ndarray | list[np.ndarray] | None, float | None]:
         """The new frame (for a rig: frame set, stamped with its oldest frame) if there is one;

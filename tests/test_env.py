@@ -222,6 +222,37 @@ def test_static_proximity_counts_walls_and_obstacles_at_their_own_radius():
         envsim.RewardConfig(proximity_static_radius_m=2.5)
 
 
+def test_static_gaps_are_the_surface_distances_of_yawed_boxes_and_cylinders():
+    boxes = (envsim.BoxObstacle((1.0, -0.5), (0.6, 0.2), 0.7),
+             envsim.BoxObstacle((-2.0, 1.5), (0.3, 0.9), -1.2),
+             envsim.CylinderObstacle((2.5, 2.0), 0.4))
+    spec = envsim.ScenarioSpec("gaps", robots=tuple(
+        envsim.RobotSpec((-4.0 + 0.5 * k, -4.0, 0.0), (4.0, 4.0)) for k in range(4)),
+        obstacles=boxes)
+    env = envsim.SwarmEnv(spec, config=envsim.EnvConfig(reward=envsim.RewardConfig(
+        proximity_weight=0.5, proximity_static_radius_m=0.3)), seed=0)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    half = spec.arena_side_m / 2.0
+    for _ in range(50):
+        env._pose[:, :2] = rng.uniform(-half, half, (4, 2))
+        env._pose[0, :2] = boxes[0].center  # inside a box: no free space
+        want = half - np.abs(env._pose[:, :2]).max(axis=1)
+        for o in boxes:
+            want = np.minimum(want, envsim.route.closest_points(o, env._pose[:, :2])[0])
+        np.testing.assert_allclose(env._static_gaps(),
+                                   np.maximum(want - C.ROBOT_RADIUS_M, 0.0), atol=1e-12)
+    env.close()
+    # robots alone off (radius 0): the static term still works, and needs no robot gaps
+    cfg = envsim.RewardConfig(proximity_weight=0.5, proximity_static_radius_m=0.3)
+    t = envsim.reward.reward_terms(cfg, np.zeros(3), np.zeros(3, bool), np.zeros(3, bool),
+                                   np.zeros(3), None, np.array([0.0, 0.15, 1.0]))
+    np.testing.assert_allclose(t["proximity"], [-0.5, -0.25, 0.0])
+    with pytest.raises(ValueError, match="needs static_gap_m"):
+        envsim.reward.reward_terms(cfg, np.zeros(3), np.zeros(3, bool), np.zeros(3, bool),
+                                   np.zeros(3))
+
+
 def test_goal_reward_and_termination():
     env = envsim.make_env("square", seed=0)
     env.reset(seed=0)

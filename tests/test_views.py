@@ -329,7 +329,10 @@ def test_the_bag_replay_drives_a_rig_from_one_depth_topic_per_view(rig_onnx, rig
     assert replay.main([*base, "--depth-topic", "/camera0/depth/image_m", "--depth-topic",
                         "/camera1/depth/image_m", "--hfov", "100", "--out",
                         str(tmp_path / "c")]) == 0
-    for other in ("b", "c"):
+    one_info = ["--camera-info-topic", "/camera0/depth/camera_info"]  # one for both views
+    assert replay.main([*base, *views, *one_info, "--out", str(tmp_path / "f")]) == 0
+    assert replay.main([*base, *views, *one_info, *one_info, "--out", str(tmp_path / "g")]) == 0
+    for other in ("b", "c", "f", "g"):
         again = list(csv.DictReader(open(tmp_path / other / "commands.csv")))
         assert [(r["linear_m_s"], r["status"]) for r in again] == [
             (r["linear_m_s"], r["status"]) for r in rows]
@@ -355,20 +358,49 @@ def test_a_rig_stream_waits_for_every_view_and_refuses_a_view_it_lacks(rig_onnx)
     made = []
     ctl = StreamController(lambda frames: made.append(frames) or runtime.load(
         rig_onnx["path"]), views=2)
+    ctl.on_depth(frame + 7, 0.0, view=1)
+    ctl.reset()  # a new run before the policy was made forgets that frame too
+    assert ctl.waiting_views == [0, 1]
     ctl.on_goal(3.0, 0.0)
     ctl.on_odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     ctl.on_depth(frame, 0.0, view=0)
-    assert ctl.policy is None and ctl.silent_views == [1]
+    assert ctl.policy is None and ctl.waiting_views == [1]
     assert ctl.tick(0.05).status == "no_frame"
     ctl.on_depth(frame + 1, 0.02, view=1)  # the policy is made from each view's first frame
     assert len(made) == 1 and [int(f[0, 0]) for f in made[0]] == [3000, 3001]
-    assert ctl.tick(0.1).status == "ok"
+    tick = ctl.tick(0.1)
+    assert tick.status == "ok" and tick.frame_age_s == pytest.approx(0.1)  # the older stamp
     ctl.on_depth(frame, 0.12, view=0)  # only one view since: the last command is held
-    assert ctl.tick(0.2).status == "held"
+    assert ctl.tick(0.2).status == "held" and ctl.waiting_views == [1]
+    # a late view-1 frame (stamped before its last) cannot complete the set; a newer one can,
+    # with view 0's newest
+    ctl.on_depth(frame + 2, 0.01, view=1)
+    assert ctl.tick(0.25).status == "held"
+    ctl.on_depth(frame + 3, 0.22, view=1)
+    tick = ctl.tick(0.3)
+    assert tick.status == "ok" and tick.frame_age_s == pytest.approx(0.3 - 0.12)
+    np.testing.assert_array_equal(ctl.policy.history[-1][:, 48:],
+                                  envsim.depth_mm_to_m(frame + 3))
+    # then view 1 dies: held, then stale after 0.5 s, and it is the view waited for
+    for k in range(1, 8):
+        ctl.on_depth(frame, 0.3 + 0.1 * k, view=0)
+        ctl.on_odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.3 + 0.1 * k)
+        status = ctl.tick(0.3 + 0.1 * k).status
+    assert status == "stale" and ctl.waiting_views == [1]
     with pytest.raises(ValueError, match=r"view=2; this controller has 2 view\(s\), allowed 0..1"):
         ctl.on_depth(frame, 0.3, view=2)
     with pytest.raises(ValueError, match="the policy sees 2 camera views"):
         StreamController(runtime.load(rig_onnx["path"]), views=1)
+    # a rig Policy given whole sets (a list per message, or the side-by-side image) as before
+    whole = StreamController(runtime.load(rig_onnx["path"]))
+    whole.on_goal(3.0, 0.0)
+    whole.on_odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    whole.on_depth([frame, frame + 1], 0.0)
+    assert whole.tick(0.1).status == "ok"
+    whole.on_depth(np.hstack([frame + 4, frame + 5]), 0.1)
+    assert whole.tick(0.2).status == "ok"
+    np.testing.assert_array_equal(whole.policy.history[-1],
+                                  envsim.depth_mm_to_m(np.hstack([frame + 4, frame + 5])))
 
 
 def test_narrowing_the_default_rig_without_views_1_warns_by_name(capsys):
