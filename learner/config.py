@@ -408,6 +408,17 @@ def preset(name: str) -> TrainConfig:
 # --------------------------------------------------------------------------- env bridge
 
 
+def build_camera(env: EnvSection) -> Any:
+    """The ``envsim.CameraConfig`` of an env section, alone: what a network's input needs,
+    without resolving the scene (a policy's saved config may name a scene file that is gone)."""
+    import envsim
+
+    try:
+        return envsim.CameraConfig(**env.camera)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"env.camera = {env.camera!r}: {e}") from None
+
+
 def build_env(env: EnvSection) -> tuple[Any, Any]:
     """``(envsim.EnvConfig, scene)`` of an env section, checked by envsim; the scene is an
     ``envsim.ScenarioSpec`` or an ``envsim.SceneMix``.
@@ -428,10 +439,7 @@ def build_env(env: EnvSection) -> tuple[Any, Any]:
         if unknown:
             raise ConfigError(f"unknown key(s) {', '.join(f'env.{key}.{k}' for k in unknown)}; "
                               f"allowed: {', '.join(allowed)}")
-    try:
-        camera = envsim.CameraConfig(**env.camera)
-    except (TypeError, ValueError) as e:
-        raise wrap(f"env.camera = {env.camera!r}", e) from None
+    camera = build_camera(env)
     try:
         reward = envsim.RewardConfig(**env.reward)
     except (TypeError, ValueError) as e:

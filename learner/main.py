@@ -183,7 +183,7 @@ def check_network(saved: C.TrainConfig, cfg: C.TrainConfig, env_cfg: Any, what: 
                 f"ppo.{key} cannot change on {what} (the network differs): {theirs} has "
                 f"{getattr(saved.ppo, key)!r}, the command line asks for "
                 f"{getattr(cfg.ppo, key)!r}")
-    was, now = C.build_env(saved.env)[0].camera.spec, env_cfg.camera.spec
+    was, now = C.build_camera(saved.env).spec, env_cfg.camera.spec
     for key in ("width", "height", "history", "max_range_m", "views"):
         if getattr(was, key) != getattr(now, key):
             raise C.ConfigError(

@@ -82,3 +82,21 @@ def test_a_missing_or_corrupt_source_is_named(tiny_args, policy, tmp_path, capsy
         err = capsys.readouterr().err
         assert f"run.init_from = {str(src)!r}" in err and why in err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_policy_whose_training_scene_file_is_gone_still_starts_a_run(tiny_args, policy,
+                                                                       tmp_path):
+    # A policy remembers the scene its run trained on; a fine-tune's scene file may have been
+    # moved or deleted since (release 8's config names docs/experiments/generalist_doors.toml,
+    # moved to envsim/scenes/). Only the network's input matters to --init-from.
+    state = ckpt.load_checkpoint(policy)
+    cfg = C.loads(state["config_toml"])
+    gone = tmp_path / "gone.toml"
+    cfg = C.apply(cfg, {"env": {"scenario": str(gone)}})
+    state["config_toml"] = C.dumps(cfg)
+    moved = tmp_path / "moved.pt"
+    ckpt.atomic_save(state, moved)
+    with pytest.raises(C.ConfigError, match="gone.toml"):
+        C.build_env(C.loads(state["config_toml"]).env)  # the old check built the whole env
+    assert main([*tiny_args, "--run-dir", str(tmp_path / "ft"), "--total-steps", "16",
+                 "--init-from", str(moved)]) == 0
