@@ -16,8 +16,9 @@ pick is made:
     python -m learner.select runs/default --export policies/default.pt --json select.json
     python -m learner.evaluate --policy policies/default.pt --suite standard   # then test it
 
-Each candidate costs one suite evaluation (about 2 minutes per candidate for the standard
-suite at 20 episodes on 2 cores with ``--envs 8``).
+Each candidate costs one suite evaluation (about 4-5 minutes per candidate for the standard
+suite at 20 episodes with ``--envs 8`` and a rig policy, on one core); ``--jobs 2`` scores two
+at once on 2 cores.
 """
 
 from __future__ import annotations
@@ -66,21 +67,47 @@ def rank_key(result: dict[str, Any]) -> tuple[float, float, float, int]:
             -round(o["collision_rate"], 9), int(result["checkpoint_update"] or 0))
 
 
+def _score(path: str, suite: str, episodes: int | None, envs: int) -> dict[str, Any]:
+    """One candidate's row: its suite result on the validation split."""
+    r = run_suite(path, suite, split="validation", episodes=episodes, envs=envs, details=True)
+    return {"path": path, "update": r["checkpoint_update"], "overall": r["overall"],
+            "groups": r["groups"], "checkpoint_update": r["checkpoint_update"],
+            "seed": r["seed"]}
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def select(paths: list[str | Path], suite: str = "standard", episodes: int | None = 20,
-           envs: int = 8, progress: Any = None) -> dict[str, Any]:
+           envs: int = 8, progress: Any = None, jobs: int = 1) -> dict[str, Any]:
     """Score every candidate on ``suite``'s validation split; ``{"pick", "rule", "suite",
-    "split", "candidates": [{"path", "update", "overall", "groups"}, ...]}`` (best first)."""
+    "split", "candidates": [{"path", "update", "overall", "groups"}, ...]}`` (best first).
+    ``jobs`` > 1 scores that many candidates at once, each in its own (spawned) process with
+    one torch thread; the scores are the same, the evaluation being deterministic."""
     if not paths:
         raise EvaluationError("select needs at least one candidate checkpoint")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise EvaluationError(f"--jobs {jobs!r} is invalid; allowed: an integer >= 1")
+    args = [(str(p), suite, episodes, envs) for p in paths]
     rows = []
-    for i, p in enumerate(paths):
-        r = run_suite(str(p), suite, split="validation", episodes=episodes, envs=envs,
-                      details=True)
-        rows.append({"path": str(p), "update": r["checkpoint_update"],
-                     "overall": r["overall"], "groups": r["groups"],
-                     "checkpoint_update": r["checkpoint_update"], "seed": r["seed"]})
-        if progress is not None:
-            progress(i + 1, len(paths))
+    if jobs == 1 or len(paths) == 1:
+        for i, a in enumerate(args):
+            rows.append(_score(*a))
+            if progress is not None:
+                progress(i + 1, len(paths))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(min(jobs, len(paths)), initializer=_one_thread,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            for i, f in enumerate(as_completed([pool.submit(_score, *a) for a in args])):
+                rows.append(f.result())
+                if progress is not None:
+                    progress(i + 1, len(paths))
     rows.sort(key=rank_key, reverse=True)
     for r in rows:
         r.pop("checkpoint_update")
@@ -122,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20,
                    help="episodes per scene (default 20; 0 = each scene's own)")
     p.add_argument("--envs", type=int, default=8, help="envs stepped together (default 8)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="candidates scored at once, one process each (default 1; 2 on 2 "
+                        "cores halves the time)")
     p.add_argument("--json", help="write every candidate's scores and the pick")
     p.add_argument("--export", metavar="OUT", help="export the pick (python -m "
                    "learner.export), e.g. policies/default.pt")
@@ -134,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         missing = [str(c) for c in paths if not c.is_file()]
         if missing:
             raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")
-        result = select(paths, args.suite, args.episodes or None, args.envs)
+        result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs)
     except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -56,6 +56,21 @@ def test_select_scores_on_validation_seeds_and_picks_by_the_rule(run):
     assert all(c["seed"] == 1 for c in r["candidates"])  # tiny's validation_seed, not test
 
 
+def test_jobs_score_candidates_in_parallel_processes_alike(run):
+    paths = candidates(run, last=2)
+    serial = select(paths, "tiny", episodes=1, envs=1)
+    both = select(paths, "tiny", episodes=1, envs=1, jobs=2)
+    def scores(x):  # everything but the clock
+        if isinstance(x, dict):
+            return {k: scores(v) for k, v in x.items() if "wall_s" not in k and "per_s" not in k}
+        return [scores(v) for v in x] if isinstance(x, list) else x
+
+    # deterministic episodes: the same scores, the same order and pick
+    assert both["pick"] == serial["pick"] and scores(both) == scores(serial)
+    with pytest.raises(EvaluationError, match="--jobs 0"):
+        select(paths, "tiny", jobs=0)
+
+
 def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_path, capsys):
     out, pol = tmp_path / "sel.json", tmp_path / "pick.pt"
     assert main([str(run), "--last", "1", "--suite", "tiny", "--episodes", "1", "--envs", "1",
