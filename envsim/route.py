@@ -34,6 +34,18 @@ def obstacle_polygon(o: BoxObstacle | CylinderObstacle, inflate: float = 0.0,
     return c + local @ np.array([[cs, sn], [-sn, cs]])
 
 
+def surface_distance(o: BoxObstacle | CylinderObstacle, p: np.ndarray) -> np.ndarray:
+    """Signed distance (m,) from points ``p`` (m, 2) to the surface of ``o``: negative inside.
+    The cheap half of :func:`closest_points` (no normals), for per-step rewards."""
+    d = p - np.asarray(o.center, dtype=np.float64)
+    if isinstance(o, CylinderObstacle):
+        return np.hypot(d[:, 0], d[:, 1]) - o.radius_m
+    cs, sn = math.cos(o.yaw_rad), math.sin(o.yaw_rad)
+    q = np.abs(np.stack([d[:, 0] * cs + d[:, 1] * sn, d[:, 1] * cs - d[:, 0] * sn],
+                        axis=1)) - np.asarray(o.half_size, dtype=np.float64)
+    return np.hypot(*np.maximum(q, 0.0).T) + np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0)
+
+
 def closest_points(o: BoxObstacle | CylinderObstacle,
                    p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For points ``p`` (m, 2): the distance to the surface of ``o`` (0 inside) and the unit

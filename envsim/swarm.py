@@ -13,7 +13,6 @@ touches nothing.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
@@ -26,8 +25,8 @@ from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
 from envsim.mix import Curriculum, SceneMix, build_source, capacity
 from envsim.reward import TERMS, RewardConfig, reward_terms
-from envsim.route import Route
-from envsim.scenario import CylinderObstacle, ScenarioSpec
+from envsim.route import Route, surface_distance
+from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
 from envsim.world import PARKED_GEOM_GROUP, TOP_VIEW_PX, agent_name, build_mjcf, wrap_angle
 
@@ -432,16 +431,7 @@ class SwarmEnv:
         xy = self._pose[:, :2]
         gap = self.spec.arena_side_m / 2.0 - np.abs(xy).max(axis=1)
         for o in self.spec.obstacles:
-            d = xy - o.center
-            if isinstance(o, CylinderObstacle):
-                dist = np.hypot(d[:, 0], d[:, 1]) - o.radius_m
-            else:  # a box's signed distance, in its own frame
-                cs, sn = math.cos(o.yaw_rad), math.sin(o.yaw_rad)
-                q = np.abs(np.stack([d[:, 0] * cs + d[:, 1] * sn,
-                                     d[:, 1] * cs - d[:, 0] * sn], axis=1)) - o.half_size
-                dist = (np.hypot(*np.maximum(q, 0.0).T)
-                        + np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0))
-            gap = np.minimum(gap, dist)
+            gap = np.minimum(gap, surface_distance(o, xy))
         return np.maximum(gap - C.ROBOT_RADIUS_M, 0.0)
 
     def set_reward(self, reward: RewardConfig) -> None:

@@ -38,7 +38,7 @@ from runtime import rosmsg
 from runtime.contract import ContractError
 from runtime.policy import METHODS, Model, Policy
 from runtime.preprocess import PADS, Camera, FrameError
-from runtime.stream import VELOCITY_SOURCES, StreamController, Tick
+from runtime.stream import VELOCITY_SOURCES, StreamController, Tick, topics_per_view
 
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
@@ -157,20 +157,10 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
 
 
 def _per_view(topics: Sequence[str], flag: str, c, policy: str, allow_one: bool) -> list[str]:
-    """``topics`` checked against the policy's views: one per view (or one for all)."""
-    topics = list(topics)
-    if allow_one and len(set(topics)) == 1:
-        topics = topics[:1]  # one camera-info topic for every view, however often named
-    if len(set(topics)) != len(topics):
-        raise ReplayError(f"{flag} names a topic twice: {topics}")
-    if len(topics) == c.views or (allow_one and len(topics) == 1):
-        return topics * (c.views if len(topics) == 1 else 1)
-    if c.views == 1:
-        raise ReplayError(f"{policy!r} sees one camera; give one {flag}, not {len(topics)}")
-    raise ReplayError(
-        f"{policy!r} sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg from the "
-        f"heading, {c.view_hfov_deg:g} deg each, leftmost first): give {flag} once per view, "
-        f"in that order{' (or once for all)' if allow_one else ''}; got {len(topics)}")
+    try:
+        return topics_per_view(topics, flag, c, policy, allow_one)
+    except ValueError as e:
+        raise ReplayError(str(e)) from None
 
 
 def _cameras(reader, topics: list[str] | None, hfov: float | None, vfov: float | None,

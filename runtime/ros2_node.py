@@ -28,6 +28,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from runtime import Camera, Model, Policy, StreamController, rosmsg
+from runtime.stream import topics_per_view
 
 
 class PolicyNode(Node):
@@ -46,15 +47,13 @@ class PolicyNode(Node):
         if not info and len(depth) > 1 and self.hfov <= 0:
             raise SystemExit("depth_topics names several cameras: give camera_info_topics (one "
                              "per view, or one for all) or hfov_deg")
-        info = info or [p["camera_info_topic"]]
-        info = info * len(depth) if len(info) == 1 else info
-        if len(set(depth)) != len(depth):
-            raise SystemExit(f"depth_topics names a topic twice: {depth}")
-        if len(depth) != views or len(info) != views:
-            raise SystemExit(f"{p['policy']} sees {views} camera view(s) (yaws "
-                             f"{list(self.model.contract.view_yaws_deg)} deg, leftmost first): "
-                             f"give {views} depth_topics and camera_info_topics (or one "
-                             f"camera_info_topic for all); got {len(depth)} and {len(info)}")
+        try:
+            depth = topics_per_view(depth, "depth_topics", self.model.contract, p["policy"],
+                                    allow_one=False)
+            info = topics_per_view(info or [p["camera_info_topic"]], "camera_info_topics",
+                                   self.model.contract, p["policy"], allow_one=True)
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
         self.cameras: list[Camera | None] = [None] * views
         self.ctl = StreamController(self.make_policy, p["velocity_from"], views=views)
         self.pub = self.create_publisher(Twist, p["cmd_topic"], 10)

@@ -19,11 +19,12 @@ sensor's death does. Until then the last command is held.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from runtime.contract import Contract
 from runtime.policy import Command, Policy, goal_in_robot_frame
 
 VELOCITY_SOURCES = ("command", "odometry")
@@ -176,3 +177,25 @@ class StreamController:
         p.status = why
         p.last_command = Command(0.0, 0.0)
         return Tick(now_s, p.last_command, why, self._age(now_s), dist, bearing)
+
+
+def topics_per_view(topics: Sequence[str], flag: str, contract: Contract, policy: str,
+                    allow_one: bool) -> list[str]:
+    """``topics`` checked against the policy's camera views: one per view, leftmost first (or,
+    with ``allow_one``, one topic for every view, however often it is named). Returns one topic
+    per view; raises ValueError naming ``flag``, the count and what the policy sees. Shared by
+    ``runtime.replay`` and ``runtime/ros2_node.py``, so a bag and a robot take the same topics.
+    """
+    c, topics = contract, list(topics)
+    if allow_one and len(set(topics)) == 1:
+        topics = topics[:1]
+    if len(set(topics)) != len(topics):
+        raise ValueError(f"{flag} names a topic twice: {topics}")
+    if len(topics) == c.views or (allow_one and len(topics) == 1):
+        return topics * (c.views if len(topics) == 1 else 1)
+    if c.views == 1:
+        raise ValueError(f"{policy!r} sees one camera; give one {flag}, not {len(topics)}")
+    raise ValueError(
+        f"{policy!r} sees {c.views} camera views (yaws {list(c.view_yaws_deg)} deg from the "
+        f"heading, {c.view_hfov_deg:g} deg each, leftmost first): give {flag} once per view, "
+        f"in that order{' (or once for all)' if allow_one else ''}; got {len(topics)}")

@@ -239,10 +239,18 @@ def test_static_gaps_are_the_surface_distances_of_yawed_boxes_and_cylinders():
         env._pose[0, :2] = boxes[0].center  # inside a box: no free space
         want = half - np.abs(env._pose[:, :2]).max(axis=1)
         for o in boxes:
-            want = np.minimum(want, envsim.route.closest_points(o, env._pose[:, :2])[0])
+            dist = envsim.route.closest_points(o, env._pose[:, :2])[0]
+            signed = envsim.route.surface_distance(o, env._pose[:, :2])
+            np.testing.assert_allclose(np.maximum(signed, 0.0), dist, atol=1e-12)
+            want = np.minimum(want, dist)
         np.testing.assert_allclose(env._static_gaps(),
                                    np.maximum(want - C.ROBOT_RADIUS_M, 0.0), atol=1e-12)
     env.close()
+    # inside, the signed distance is minus the depth to the nearest face
+    assert envsim.route.surface_distance(boxes[0], np.array([boxes[0].center]))[0] == \
+        pytest.approx(-0.2)
+    assert envsim.route.surface_distance(boxes[2], np.array([[2.5, 2.1]]))[0] == \
+        pytest.approx(-0.3)
     # robots alone off (radius 0): the static term still works, and needs no robot gaps
     cfg = envsim.RewardConfig(proximity_weight=0.5, proximity_static_radius_m=0.3)
     t = envsim.reward.reward_terms(cfg, np.zeros(3), np.zeros(3, bool), np.zeros(3, bool),

@@ -351,6 +351,24 @@ def test_the_bag_replay_drives_a_rig_from_one_depth_topic_per_view(rig_onnx, rig
     assert not (tmp_path / "e").exists()
 
 
+def test_the_node_and_the_replay_take_topics_by_one_rule(rig_onnx):
+    """``topics_per_view`` is the rule both ``runtime.replay`` and ``runtime/ros2_node.py`` use:
+    one topic per view, leftmost first; camera info may be one topic for all."""
+    from runtime.stream import topics_per_view
+    c = runtime.load(rig_onnx["path"]).contract
+    left, right = "/cam_left/depth", "/cam_right/depth"
+    assert topics_per_view([left, right], "depth_topics", c, "rig.onnx", False) == [left, right]
+    assert topics_per_view(["/info"], "camera_info_topics", c, "rig.onnx", True) == ["/info"] * 2
+    assert topics_per_view(["/info"] * 2, "camera_info_topics", c, "rig.onnx", True) == [
+        "/info"] * 2
+    with pytest.raises(ValueError, match=r"give depth_topics once per view.*got 1"):
+        topics_per_view([left], "depth_topics", c, "rig.onnx", False)
+    with pytest.raises(ValueError, match="depth_topics names a topic twice"):
+        topics_per_view([left, left], "depth_topics", c, "rig.onnx", False)
+    with pytest.raises(ValueError, match="camera_info_topics names a topic twice"):
+        topics_per_view(["/a", "/a", "/b"], "camera_info_topics", c, "rig.onnx", True)
+
+
 def test_a_rig_stream_waits_for_every_view_and_refuses_a_view_it_lacks(rig_onnx):
     from runtime import StreamController
 
