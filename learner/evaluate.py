@@ -703,6 +703,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the policy's goal observation points at: its goal, or the next "
                         "waypoint of the shortest path round the static walls and obstacles "
                         "(a global planner); default: what the checkpoint trained with")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="with --suite: scenes scored at once, one process (and core) each; "
+                        "the same report as one job's")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     return p
 
@@ -724,6 +727,9 @@ def _check_cli(args: argparse.Namespace) -> None:
     elif args.scenes is not None:
         raise EvaluationError(f"--scenes {args.scenes} needs --suite (it picks a suite's "
                               "scenes by label)")
+    elif args.jobs is not None:
+        raise EvaluationError(f"--jobs {args.jobs} needs --suite (it scores scenes in "
+                              "parallel); for one scene use --envs")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -766,7 +772,8 @@ def main(argv: list[str] | None = None) -> int:
                 episodes=args.episodes, max_steps=args.max_steps, envs=args.envs,
                 deterministic=args.deterministic, plot_dir=args.plot_dir,
                 scenes=args.scenes.split(",") if args.scenes else None,
-                progress=progress if bar is not None else None, goal_input=args.goal_input)
+                progress=progress if bar is not None else None, goal_input=args.goal_input,
+                jobs=1 if args.jobs is None else args.jobs)
         else:
             report = evaluate(
                 args.policy, args.scenario, 100 if args.episodes is None else args.episodes,

@@ -31,7 +31,7 @@ from typing import Any
 
 from learner import checkpoint as ckpt
 from learner.evaluate import EvaluationError, ci
-from learner.suite import run_suite
+from learner.suite import one_torch_thread, run_suite
 
 RULE = "overall success, then core-group success, then fewer collisions, then the later update"
 
@@ -75,12 +75,6 @@ def _score(path: str, suite: str, episodes: int | None, envs: int) -> dict[str, 
             "seed": r["seed"]}
 
 
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def select(paths: list[str | Path], suite: str = "standard", episodes: int | None = 20,
            envs: int = 8, progress: Any = None, jobs: int = 1) -> dict[str, Any]:
     """Score every candidate on ``suite``'s validation split; ``{"pick", "rule", "suite",
@@ -102,7 +96,7 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(min(jobs, len(paths)), initializer=_one_thread,
+        with ProcessPoolExecutor(min(jobs, len(paths)), initializer=one_torch_thread,
                                  mp_context=multiprocessing.get_context("spawn")) as pool:
             for i, f in enumerate(as_completed([pool.submit(_score, *a) for a in args])):
                 rows.append(f.result())

@@ -230,7 +230,7 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
               env_config: envsim.EnvConfig | None = None, scenes: list[str] | None = None,
               plot_dir: str | Path | None = None, details: bool = True,
               progress: Callable[[int, int], None] | None = None,
-              goal_input: str | None = None) -> dict[str, Any]:
+              goal_input: str | None = None, jobs: int = 1) -> dict[str, Any]:
     """Score ``policy`` on every scene of ``suite``; returns the suite report.
 
     Args:
@@ -251,6 +251,9 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
             validation during training can drop them).
         progress: ``progress(done, total)`` over the episodes of all scenes.
         goal_input: override the policy's goal input (``"goal"`` | ``"waypoint"``).
+        jobs: scenes scored at once, each in its own (spawned) process with one torch thread,
+            for a ``policy`` given by name or path. The reports are the same as ``jobs=1``'s
+            (every scene's episodes are seeded, the policy deterministic or seeded).
 
     Returns:
         ``{"suite", "suite_file", "split", "seed", "policy", ..., "scenes": {label: report},
@@ -277,32 +280,58 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer)
                               or v < 1):
             raise EvaluationError(f"{flag} {v!r} is invalid; allowed: an integer >= 1")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise EvaluationError(f"--jobs {jobs!r} is invalid; allowed: an integer >= 1")
+    if jobs > 1 and not isinstance(policy, str | Path):
+        raise EvaluationError(f"jobs={jobs} needs the policy by name or path (each process "
+                              f"loads it); got a {type(policy).__name__}")
     pol: Policy = resolve_policy(policy)  # a checkpoint is read once, not once per scene
     total = sum(episodes or s.episodes for s in chosen)
     done = 0
     reports: dict[str, dict[str, Any]] = {}
-    for sc in chosen:
-        n = int(episodes or sc.episodes)
-        base = done
+    if jobs > 1 and len(chosen) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        def step(d: int, _n: int, base: int = base) -> None:
-            if progress is not None:
-                progress(base + d, total)
+        with ProcessPoolExecutor(min(jobs, len(chosen)), initializer=one_torch_thread,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(
+                run_suite, str(policy), st, seed=int(seed), episodes=episodes,
+                max_steps=max_steps, envs=envs, deterministic=deterministic,
+                env_config=env_config, scenes=[sc.label], plot_dir=plot_dir, details=details,
+                goal_input=goal_input): sc
+                # the most robots first, so the last scene to finish is a short one
+                for sc in sorted(chosen, key=lambda sc: -envsim.mix.capacity(sc.source))}
+            for f in as_completed(futures):
+                sc = futures[f]
+                reports[sc.label] = f.result()["scenes"][sc.label]
+                done += int(episodes or sc.episodes)
+                if progress is not None:
+                    progress(done, total)
+        reports = {sc.label: reports[sc.label] for sc in chosen}  # suite order
+    else:
+        for sc in chosen:
+            n = int(episodes or sc.episodes)
+            base = done
 
-        r = evaluate(pol, sc.source, n, max_steps=int(max_steps or sc.max_steps),
-                     seed=int(seed), deterministic=deterministic, envs=envs,
-                     env_config=env_config,
-                     plot_dir=Path(plot_dir) / sc.label if plot_dir is not None else None,
-                     progress=step, goal_input=goal_input)
-        done += n
-        if not details:
-            for k in ("per_episode", "per_robot", "env"):
-                r.pop(k, None)
-        reports[sc.label] = {"label": sc.label, "group": sc.group, **r,
-                             "scene": sc.describe()}
+            def step(d: int, _n: int, base: int = base) -> None:
+                if progress is not None:
+                    progress(base + d, total)
+
+            r = evaluate(pol, sc.source, n, max_steps=int(max_steps or sc.max_steps),
+                         seed=int(seed), deterministic=deterministic, envs=envs,
+                         env_config=env_config,
+                         plot_dir=Path(plot_dir) / sc.label if plot_dir is not None else None,
+                         progress=step, goal_input=goal_input)
+            done += n
+            if not details:
+                for k in ("per_episode", "per_robot", "env"):
+                    r.pop(k, None)
+            reports[sc.label] = {"label": sc.label, "group": sc.group, **r,
+                                 "scene": sc.describe()}
     by_group: dict[str, list[dict[str, Any]]] = {}
-    for sc in chosen:
-        by_group.setdefault(sc.group, []).append(reports[sc.label])
+    for r in reports.values():
+        by_group.setdefault(r["group"], []).append(r)
     first = next(iter(reports.values()))
     return {
         "suite": st.name,
@@ -313,12 +342,19 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         "policy_kind": first["policy_kind"],
         "checkpoint_update": pol.update,
         "settings": {"episodes": episodes, "max_steps": max_steps, "envs": envs,
-                     "deterministic": deterministic},
+                     "deterministic": deterministic, "jobs": jobs},
         "scenes": reports,
         "groups": {g: aggregate(rs) for g, rs in by_group.items()},
         "overall": aggregate(list(reports.values())),
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def one_torch_thread() -> None:
+    """A worker process's initializer: one torch thread, so N processes use N cores."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def aggregate(reports: list[dict[str, Any]]) -> dict[str, Any]:

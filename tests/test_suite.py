@@ -13,7 +13,14 @@ import torch
 
 import envsim
 from envsim.mix import entry_from_dict
-from learner.evaluate import CONTRACT_KEYS, EvaluationError, episode_ci95, evaluate, main
+from learner.evaluate import (
+    CONTRACT_KEYS,
+    EvaluationError,
+    episode_ci95,
+    evaluate,
+    main,
+    resolve_policy,
+)
 from learner.suite import aggregate, builtin_suites, load_suite, run_suite
 
 torch.set_num_threads(1)
@@ -100,6 +107,25 @@ def test_cli_suite_straight_prints_rows_and_writes_every_scene(two, tmp_path, ca
     check_pooled(r["groups"]["stress"], [circ])
     assert r["overall"]["scenes"] == ["square", "circle_2_4"]
     assert set(CONTRACT_KEYS) <= set(r["overall"])
+
+
+def test_a_suite_scored_by_two_processes_is_the_suite_scored_by_one(two):
+    """``jobs=2`` runs each scene in its own spawned process, the shipped checkpoint loaded
+    there: every scene's report is the serial one's, in suite order, pooled the same."""
+    policy = str(ROOT / "policies" / "default.pt")
+    serial = run_suite(policy, two, envs=2)
+    both = run_suite(policy, two, envs=2, jobs=2)
+    assert list(both["scenes"]) == ["square", "circle_2_4"] and both["settings"]["jobs"] == 2
+
+    def same(r: dict) -> dict:
+        return {k: v for k, v in r.items() if not k.endswith(("wall_s", "_ms", "per_s"))}
+
+    for label, r in serial["scenes"].items():
+        assert same(both["scenes"][label]) == same(r)
+    assert same(both["overall"]) == same(serial["overall"])
+    assert both["groups"].keys() == serial["groups"].keys()
+    with pytest.raises(EvaluationError, match="needs the policy by name or path"):
+        run_suite(resolve_policy("straight"), two, jobs=2)
 
 
 def episodes_of(*outcomes: str) -> list[dict]:
@@ -225,6 +251,8 @@ def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
     (["--split", "validation"], ["--split", "--suite"]),
     (["--scenario", "swap", "--scenes", "swap"], ["--scenes", "--suite"]),
     (["--suite", "tiny", "--scenes", "square,nope"], ["nope", "square", "swap"]),
+    (["--scenario", "swap", "--jobs", "2"], ["--jobs", "--suite", "--envs"]),
+    (["--suite", "tiny", "--jobs", "0"], ["--jobs 0", "integer >= 1"]),
 ])
 def test_suite_option_conflicts_exit_2(argv, words, capsys):
     assert main(["--policy", "straight", *argv]) == 2
