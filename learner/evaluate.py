@@ -727,7 +727,13 @@ def _check_cli(args: argparse.Namespace) -> None:
     elif args.scenes is not None:
         raise EvaluationError(f"--scenes {args.scenes} needs --suite (it picks a suite's "
                               "scenes by label)")
-    elif args.jobs is not None:
+    if args.jobs is not None and args.jobs > 1 and args.sensor is not None:
+        raise EvaluationError(f"--sensor {args.sensor} with --jobs {args.jobs}: the runtime's "
+                              "sensor is set up in this process only; drop --jobs (or "
+                              "--sensor)")
+    if args.suite is not None:
+        return
+    if args.jobs is not None:
         raise EvaluationError(f"--jobs {args.jobs} needs --suite (it scores scenes in "
                               "parallel); for one scene use --envs")
 

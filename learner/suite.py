@@ -252,8 +252,10 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         progress: ``progress(done, total)`` over the episodes of all scenes.
         goal_input: override the policy's goal input (``"goal"`` | ``"waypoint"``).
         jobs: scenes scored at once, each in its own (spawned) process with one torch thread,
-            for a ``policy`` given by name or path. The reports are the same as ``jobs=1``'s
-            (every scene's episodes are seeded, the policy deterministic or seeded).
+            for a ``policy`` given by name or path (the file it resolves to, read by every
+            process). The reports are those of ``jobs=1`` at one torch thread: every scene's
+            episodes are seeded (more threads may change a float's last bits, and so,
+            rarely, an episode).
 
     Returns:
         ``{"suite", "suite_file", "split", "seed", "policy", ..., "scenes": {label: report},
@@ -282,33 +284,28 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
             raise EvaluationError(f"{flag} {v!r} is invalid; allowed: an integer >= 1")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise EvaluationError(f"--jobs {jobs!r} is invalid; allowed: an integer >= 1")
-    if jobs > 1 and not isinstance(policy, str | Path):
+    parallel = jobs > 1 and len(chosen) > 1
+    if parallel and not isinstance(policy, str | Path):
         raise EvaluationError(f"jobs={jobs} needs the policy by name or path (each process "
                               f"loads it); got a {type(policy).__name__}")
     pol: Policy = resolve_policy(policy)  # a checkpoint is read once, not once per scene
     total = sum(episodes or s.episodes for s in chosen)
     done = 0
     reports: dict[str, dict[str, Any]] = {}
-    if jobs > 1 and len(chosen) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(min(jobs, len(chosen)), initializer=one_torch_thread,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(
-                run_suite, str(policy), st, seed=int(seed), episodes=episodes,
-                max_steps=max_steps, envs=envs, deterministic=deterministic,
-                env_config=env_config, scenes=[sc.label], plot_dir=plot_dir, details=details,
-                goal_input=goal_input): sc
-                # the most robots first, so the last scene to finish is a short one
-                for sc in sorted(chosen, key=lambda sc: -envsim.mix.capacity(sc.source))}
-            for f in as_completed(futures):
-                sc = futures[f]
-                reports[sc.label] = f.result()["scenes"][sc.label]
-                done += int(episodes or sc.episodes)
-                if progress is not None:
-                    progress(done, total)
-        reports = {sc.label: reports[sc.label] for sc in chosen}  # suite order
+    if parallel:
+        # every process reads the file the parent resolved (a run directory's newest
+        # checkpoint may change while the suite runs)
+        reports = _run_scenes_in_processes(
+            pol.name if pol.update is not None else str(policy), st, chosen, jobs, progress,
+            total, seed=int(seed), episodes=episodes, max_steps=max_steps, envs=envs,
+            deterministic=deterministic, env_config=env_config, plot_dir=plot_dir,
+            details=details, goal_input=goal_input)
+        stale = {k: r["checkpoint_update"] for k, r in reports.items()
+                 if r["checkpoint_update"] != pol.update}
+        if stale:
+            raise EvaluationError(f"{pol.name!r} changed while the suite ran (update "
+                                  f"{pol.update}; scenes scored on {stale}); evaluate a "
+                                  "numbered checkpoint")
     else:
         for sc in chosen:
             n = int(episodes or sc.episodes)
@@ -348,6 +345,43 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         "overall": aggregate(list(reports.values())),
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _run_scenes_in_processes(policy: str, st: Suite, chosen: list, jobs: int,
+                             progress: Callable[[int, int], None] | None, total: int,
+                             **kw: Any) -> dict[str, dict[str, Any]]:
+    """:func:`run_suite`'s scenes, one task per scene in ``jobs`` spawned processes, the scene
+    with the most robots first; a failing scene cancels the rest and is named."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    reports: dict[str, dict[str, Any]] = {}
+    done = 0
+    if progress is not None:
+        progress(0, total)
+    pool = ProcessPoolExecutor(min(jobs, len(chosen)), initializer=one_torch_thread,
+                               mp_context=multiprocessing.get_context("spawn"))
+    order = sorted(chosen, key=lambda sc: -envsim.mix.capacity(sc.source))
+    futures = {pool.submit(run_suite, policy, st, scenes=[sc.label], **kw): sc for sc in order}
+    sc = None
+    try:
+        for f in as_completed(futures):
+            sc = futures[f]
+            reports[sc.label] = f.result()["scenes"][sc.label]
+            done += int(kw["episodes"] or sc.episodes)
+            if progress is not None:
+                progress(done, total)
+    except BrokenProcessPool as e:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise EvaluationError(f"suite {st.name!r}: a worker process died while scoring "
+                              f"scene {sc.label!r} or another ({e}); rerun with jobs=1 to "
+                              "see which") from None
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    return {c.label: reports[c.label] for c in chosen}  # suite order
 
 
 def one_torch_thread() -> None:

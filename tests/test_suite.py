@@ -109,13 +109,40 @@ def test_cli_suite_straight_prints_rows_and_writes_every_scene(two, tmp_path, ca
     assert set(CONTRACT_KEYS) <= set(r["overall"])
 
 
-def test_a_suite_scored_by_two_processes_is_the_suite_scored_by_one(two):
+def test_a_suite_scored_by_two_processes_is_the_suite_scored_by_one(tmp_path):
     """``jobs=2`` runs each scene in its own spawned process, the shipped checkpoint loaded
-    there: every scene's report is the serial one's, in suite order, pooled the same."""
+    there: every scene's report is the serial one's, in suite order, pooled the same. The
+    first scene has fewer robots (so it is submitted second) and more episodes (so it usually
+    ends last): the processes finish out of suite order."""
+    suite = tmp_path / "uneven.toml"
+    suite.write_text("""
+name = "uneven"
+validation_seed = 10
+test_seed = 20
+max_steps = 60
+
+[[scene]]
+label = "circle_2"
+generator = "circle"
+n_robots = 2
+radius_m = 2.0
+arena_side_m = 6.0
+episodes = 5
+
+[[scene]]
+label = "square"
+group = "stress"
+generator = "square"
+episodes = 1
+""")
+    assert [s.label for s in load_suite(suite).scenes] == ["circle_2", "square"]
     policy = str(ROOT / "policies" / "default.pt")
-    serial = run_suite(policy, two, envs=2)
-    both = run_suite(policy, two, envs=2, jobs=2)
-    assert list(both["scenes"]) == ["square", "circle_2_4"] and both["settings"]["jobs"] == 2
+    serial = run_suite(policy, suite, envs=2)
+    seen: list[tuple[int, int]] = []
+    both = run_suite(policy, suite, envs=2, jobs=2, progress=lambda d, n: seen.append((d, n)))
+    assert list(both["scenes"]) == ["circle_2", "square"] and both["settings"]["jobs"] == 2
+    assert seen[0] == (0, 6) and seen[-1] == (6, 6) and len(seen) == 3
+    assert sorted(seen) == seen  # (1, 6) when the square ended first, as it usually does
 
     def same(r: dict) -> dict:
         return {k: v for k, v in r.items() if not k.endswith(("wall_s", "_ms", "per_s"))}
@@ -123,9 +150,11 @@ def test_a_suite_scored_by_two_processes_is_the_suite_scored_by_one(two):
     for label, r in serial["scenes"].items():
         assert same(both["scenes"][label]) == same(r)
     assert same(both["overall"]) == same(serial["overall"])
-    assert both["groups"].keys() == serial["groups"].keys()
+    assert list(both["groups"]) == list(serial["groups"])
+    for g, agg in serial["groups"].items():
+        assert same(both["groups"][g]) == same(agg)
     with pytest.raises(EvaluationError, match="needs the policy by name or path"):
-        run_suite(resolve_policy("straight"), two, jobs=2)
+        run_suite(resolve_policy("straight"), suite, jobs=2)
 
 
 def episodes_of(*outcomes: str) -> list[dict]:
@@ -253,6 +282,7 @@ def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
     (["--suite", "tiny", "--scenes", "square,nope"], ["nope", "square", "swap"]),
     (["--scenario", "swap", "--jobs", "2"], ["--jobs", "--suite", "--envs"]),
     (["--suite", "tiny", "--jobs", "0"], ["--jobs 0", "integer >= 1"]),
+    (["--suite", "tiny", "--jobs", "2", "--sensor", "64x48@60"], ["--sensor", "--jobs 2"]),
 ])
 def test_suite_option_conflicts_exit_2(argv, words, capsys):
     assert main(["--policy", "straight", *argv]) == 2
