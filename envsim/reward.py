@@ -20,7 +20,13 @@
   of ``1 - gap / proximity_radius_m`` to the nearest robot and ``1 - gap_static /
   proximity_static_radius_m`` to the nearest wall or obstacle surface (its own radius, set
   below what a robot centred in a door or corridor has, so that passing one costs nothing), at
-  the same weight.
+  the same weight. With ``proximity_ttc_s`` > 0 the closeness to other robots is also measured
+  in time: ``1 - ttc / proximity_ttc_s``, ``ttc`` the time until the two bodies touch if both
+  keep this step's velocities (inf when they move apart or miss), the larger closeness counting.
+  A time horizon is what ORCA avoids collisions over (its ``tau``): it charges a head-on
+  approach seconds before the gap is small, and not a close pass in a common flow, which a
+  distance radius charges the same whatever the velocities. Set ``proximity_radius_m`` small
+  (or 0) to let robots pass close in a flow; the horizon still charges closing in.
 """
 
 from __future__ import annotations
@@ -55,6 +61,9 @@ class RewardConfig:
     proximity_static_radius_m: float = 0.0
     """Free space to a wall or obstacle below which the proximity term applies too (0: robots
     only, as before)."""
+    proximity_ttc_s: float = 0.0
+    """Time to collision with another robot (at this step's velocities) below which the
+    proximity term applies too (0: off)."""
     progress_distance: str = "auto"
     """The distance whose decrease the progress term pays: "straight" (the paper), "route" (the
     path round the static scene, :class:`envsim.route.Route`; the observation is unchanged),
@@ -92,6 +101,10 @@ class RewardConfig:
             raise ValueError(
                 f"reward.proximity_static_radius_m={self.proximity_static_radius_m!r} is out of "
                 "range; allowed 0..2 m (0 counts robots only)")
+        if not 0.0 <= self.proximity_ttc_s <= 10.0:
+            raise ValueError(
+                f"reward.proximity_ttc_s={self.proximity_ttc_s!r} is out of range; allowed "
+                "0..10 s (0 turns the time-to-collision closeness off)")
         if self.proximity_weight < 0:
             raise ValueError(
                 f"reward.proximity_weight={self.proximity_weight!r} must be >= 0 (it is "
@@ -100,11 +113,16 @@ class RewardConfig:
     @property
     def uses_proximity(self) -> bool:
         return self.proximity_weight > 0 and (self.proximity_radius_m > 0
-                                              or self.proximity_static_radius_m > 0)
+                                              or self.proximity_static_radius_m > 0
+                                              or self.proximity_ttc_s > 0)
 
     @property
     def uses_static_proximity(self) -> bool:
         return self.proximity_weight > 0 and self.proximity_static_radius_m > 0
+
+    @property
+    def uses_ttc_proximity(self) -> bool:
+        return self.proximity_weight > 0 and self.proximity_ttc_s > 0
 
 
 def reward_terms(
@@ -115,11 +133,13 @@ def reward_terms(
     omega: np.ndarray,
     gap_m: np.ndarray | None = None,
     static_gap_m: np.ndarray | None = None,
+    ttc_s: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Each term per robot, float32. ``reward = sum(terms.values())``. ``gap_m``: each robot's
     free space to the nearest other robot after the step (needed when the proximity term is
     on; inf where there is none); ``static_gap_m``: to the nearest wall or obstacle (needed
-    when ``proximity_static_radius_m`` > 0)."""
+    when ``proximity_static_radius_m`` > 0); ``ttc_s``: to the first touch of another robot
+    (:func:`time_to_collision`; needed when ``proximity_ttc_s`` > 0)."""
     goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m)
     collision = np.where(collided, cfg.collision_reward, 0.0)
     w = np.abs(omega)
@@ -138,7 +158,36 @@ def reward_terms(
             closeness = np.maximum(closeness, np.clip(
                 1.0 - np.asarray(static_gap_m, np.float64) / cfg.proximity_static_radius_m,
                 0.0, 1.0))
+        if cfg.uses_ttc_proximity:
+            if ttc_s is None:
+                raise ValueError("reward_terms: proximity_ttc_s > 0 needs ttc_s")
+            closeness = np.maximum(closeness, np.clip(
+                1.0 - np.asarray(ttc_s, np.float64) / cfg.proximity_ttc_s, 0.0, 1.0))
         proximity = -cfg.proximity_weight * closeness
     return {k: v.astype(np.float32) for k, v in
             (("goal", goal), ("collision", collision), ("rotation", rotation),
              ("proximity", proximity))}
+
+
+def time_to_collision(xy: np.ndarray, vel: np.ndarray, radius_m: float,
+                      which: np.ndarray | None = None) -> np.ndarray:
+    """Each robot's time (s) until its disc of ``radius_m`` first touches another's, if all
+    keep their velocities ``vel`` (n, 2) (world frame, m/s): 0 where two already touch, inf
+    where none ever will. Only robots in ``which`` (default all) count, on either side."""
+    xy, vel = np.asarray(xy, np.float64), np.asarray(vel, np.float64)
+    n = len(xy)
+    which = np.ones(n, dtype=bool) if which is None else np.asarray(which, dtype=bool)
+    p = xy[None, :, :] - xy[:, None, :]  # (i, j): j's position relative to i
+    u = vel[:, None, :] - vel[None, :, :]  # i's velocity relative to j
+    pp = np.einsum("ijd,ijd->ij", p, p)
+    pu = np.einsum("ijd,ijd->ij", p, u)
+    uu = np.einsum("ijd,ijd->ij", u, u)
+    c = pp - (2.0 * radius_m) ** 2
+    disc = pu * pu - uu * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where((pu > 0) & (disc >= 0) & (uu > 0), (pu - np.sqrt(np.maximum(disc, 0.0)))
+                     / uu, np.inf)
+    t = np.where(c <= 0, 0.0, t)
+    t[~(which[:, None] & which[None, :])] = np.inf
+    np.fill_diagonal(t, np.inf)
+    return t.min(axis=1) if n else np.zeros(0)

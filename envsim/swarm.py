@@ -24,7 +24,7 @@ from envsim import constants as C
 from envsim import gl
 from envsim.depth import CameraConfig, DepthCameras, DepthSpec, tile_grid
 from envsim.mix import Curriculum, SceneMix, build_source, capacity
-from envsim.reward import TERMS, RewardConfig, reward_terms
+from envsim.reward import TERMS, RewardConfig, reward_terms, time_to_collision
 from envsim.route import Route, surface_distance
 from envsim.scenario import ScenarioSpec
 from envsim.sensor import SensorModel
@@ -321,7 +321,12 @@ class SwarmEnv:
         gap = (self._robot_gaps(active) if cfg.reward.uses_proximity
                and cfg.reward.proximity_radius_m > 0 else None)
         static_gap = self._static_gaps() if cfg.reward.uses_static_proximity else None
-        terms = reward_terms(cfg.reward, progress, reached, collided, w, gap, static_gap)
+        ttc = None
+        if cfg.reward.uses_ttc_proximity:
+            yaw = self._pose[:, 2]
+            ttc = time_to_collision(self._pose[:, :2], v[:, None] * np.stack(
+                [np.cos(yaw), np.sin(yaw)], axis=1), C.ROBOT_RADIUS_M, active)
+        terms = reward_terms(cfg.reward, progress, reached, collided, w, gap, static_gap, ttc)
         for t in TERMS:
             terms[t][~active] = 0.0
         reward = sum(terms[t] for t in TERMS)

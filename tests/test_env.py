@@ -222,6 +222,65 @@ def test_static_proximity_counts_walls_and_obstacles_at_their_own_radius():
         envsim.RewardConfig(proximity_static_radius_m=2.5)
 
 
+def test_time_to_collision_of_discs_at_constant_velocity():
+    ttc = envsim.reward.time_to_collision
+    r = 0.2
+    # head on, 2 m apart centre to centre, 0.5 m/s each: the bodies close 1.6 m at 1 m/s
+    xy, vel = np.array([[0.0, 0.0], [2.0, 0.0]]), np.array([[0.5, 0.0], [-0.5, 0.0]])
+    np.testing.assert_allclose(ttc(xy, vel, r), [1.6, 1.6])
+    # moving apart, side by side in one flow, or standing: never
+    assert np.isinf(ttc(xy, -vel, r)).all()
+    assert np.isinf(ttc(xy, np.array([[0.5, 0.3], [0.5, 0.3]]), r)).all()
+    assert np.isinf(ttc(xy, np.zeros((2, 2)), r)).all()
+    # a miss: the paths pass 0.5 m apart, more than the 0.4 m of two bodies
+    assert np.isinf(ttc(np.array([[0.0, 0.0], [2.0, 0.5]]), vel, r)).all()
+    # a graze: 0.3 m apart sideways, they touch when the along-track gap is sqrt(0.16-0.09)
+    t = ttc(np.array([[0.0, 0.0], [2.0, 0.3]]), vel, r)
+    np.testing.assert_allclose(t, (2.0 - np.sqrt(0.4 ** 2 - 0.3 ** 2)) / 1.0)
+    # touching now: 0; a robot not in ``which`` counts for no one
+    three = np.array([[0.0, 0.0], [0.35, 0.0], [5.0, 5.0]])
+    np.testing.assert_allclose(ttc(three, np.zeros((3, 2)), r)[:2], [0.0, 0.0])
+    assert np.isinf(ttc(three, np.zeros((3, 2)), r, np.array([True, False, True]))).all()
+    # the brute force: step both along their lines and find the first touch
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        xy, vel = rng.uniform(-2, 2, (2, 2)), rng.uniform(-1, 1, (2, 2))
+        ts = np.linspace(0, 20, 200001)
+        d = np.hypot(*((xy[1] - xy[0])[:, None] + (vel[1] - vel[0])[:, None] * ts))
+        first = ts[np.argmax(d <= 2 * r)] if (d <= 2 * r).any() else np.inf
+        got = ttc(xy, vel, r)[0]
+        assert (np.isinf(got) and np.isinf(first)) or abs(got - first) < 1e-3
+
+
+def test_time_to_collision_closeness_charges_closing_in_not_a_common_flow():
+    cfg = envsim.RewardConfig(proximity_weight=0.5, proximity_ttc_s=2.0)
+    zeros = np.zeros(3)
+    no = np.zeros(3, bool)
+    t = envsim.reward.reward_terms(cfg, zeros, no, no, zeros, None, None,
+                                   np.array([0.5, 1.5, np.inf]))
+    np.testing.assert_allclose(t["proximity"], [-0.5 * 0.75, -0.5 * 0.25, 0.0])
+    with pytest.raises(ValueError, match="needs ttc_s"):
+        envsim.reward.reward_terms(cfg, zeros, no, no, zeros)
+    # with a distance radius too, the larger closeness counts
+    both = envsim.RewardConfig(proximity_weight=0.5, proximity_ttc_s=2.0, proximity_radius_m=0.4)
+    t = envsim.reward.reward_terms(both, zeros, no, no, zeros, np.array([0.1, 0.3, 0.1]), None,
+                                   np.array([1.5, 0.5, np.inf]))
+    np.testing.assert_allclose(t["proximity"], [-0.5 * 0.75, -0.5 * 0.75, -0.5 * 0.75])
+    with pytest.raises(ValueError, match="proximity_ttc_s"):
+        envsim.RewardConfig(proximity_ttc_s=-1.0)
+    # in the env: two robots driving at each other are charged, two driving the same way not
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, collision_ends="agent",
+                                         proximity_weight=0.5, proximity_ttc_s=2.0)
+    env.reset(seed=0)
+    env._pose[0], env._pose[2] = [-1.0, 0.0, 0.0], [1.0, 0.0, math.pi]  # facing, 2 m apart
+    env._pose[1], env._pose[3] = [-3.0, 3.0, 0.0], [-3.0, 3.6, 0.0]  # side by side, 0.6 m
+    out = env.step(np.array([[0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [0.5, 0.0]]))
+    gap = 2.0 - 2 * 0.5 * env.dt - 2 * C.ROBOT_RADIUS_M  # after the step, closing at 1 m/s
+    np.testing.assert_allclose(out.terms["proximity"][[0, 2]], -0.5 * (1 - gap / 2.0),
+                               atol=1e-4)
+    assert not out.terms["proximity"][[1, 3]].any()
+
+
 def test_static_gaps_are_the_surface_distances_of_yawed_boxes_and_cylinders():
     boxes = (envsim.BoxObstacle((1.0, -0.5), (0.6, 0.2), 0.7),
              envsim.BoxObstacle((-2.0, 1.5), (0.3, 0.9), -1.2),
