@@ -31,7 +31,7 @@ from typing import Any
 
 from learner import checkpoint as ckpt
 from learner.evaluate import EvaluationError, ci
-from learner.suite import one_torch_thread, run_suite
+from learner.suite import run_suite, spawn_pool
 
 RULE = "overall success, then core-group success, then fewer collisions, then the later update"
 
@@ -93,11 +93,9 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
             if progress is not None:
                 progress(i + 1, len(paths))
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import as_completed
 
-        with ProcessPoolExecutor(min(jobs, len(paths)), initializer=one_torch_thread,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+        with spawn_pool(min(jobs, len(paths))) as pool:
             for i, f in enumerate(as_completed([pool.submit(_score, *a) for a in args])):
                 rows.append(f.result())
                 if progress is not None:

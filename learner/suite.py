@@ -351,20 +351,18 @@ def _run_scenes_in_processes(policy: str, st: Suite, chosen: list, jobs: int,
                              progress: Callable[[int, int], None] | None, total: int,
                              **kw: Any) -> dict[str, dict[str, Any]]:
     """:func:`run_suite`'s scenes, one task per scene in ``jobs`` spawned processes, the scene
-    with the most robots first; a failing scene cancels the rest and is named."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    with the most robots first. A scene that raises cancels the rest and its error comes
+    through; a worker that dies is reported with the scenes left unfinished."""
+    from concurrent.futures import as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     reports: dict[str, dict[str, Any]] = {}
     done = 0
     if progress is not None:
         progress(0, total)
-    pool = ProcessPoolExecutor(min(jobs, len(chosen)), initializer=one_torch_thread,
-                               mp_context=multiprocessing.get_context("spawn"))
+    pool = spawn_pool(min(jobs, len(chosen)))
     order = sorted(chosen, key=lambda sc: -envsim.mix.capacity(sc.source))
     futures = {pool.submit(run_suite, policy, st, scenes=[sc.label], **kw): sc for sc in order}
-    sc = None
     try:
         for f in as_completed(futures):
             sc = futures[f]
@@ -374,9 +372,9 @@ def _run_scenes_in_processes(policy: str, st: Suite, chosen: list, jobs: int,
                 progress(done, total)
     except BrokenProcessPool as e:
         pool.shutdown(wait=False, cancel_futures=True)
-        raise EvaluationError(f"suite {st.name!r}: a worker process died while scoring "
-                              f"scene {sc.label!r} or another ({e}); rerun with jobs=1 to "
-                              "see which") from None
+        left = [c.label for c in chosen if c.label not in reports]
+        raise EvaluationError(f"suite {st.name!r}: a worker process died ({e}) with scenes "
+                              f"{left} unfinished; rerun them with jobs=1 to see why") from None
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
@@ -389,6 +387,16 @@ def one_torch_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def spawn_pool(workers: int):
+    """A process pool of ``workers`` spawned processes (no forked GL or Ray state), one torch
+    thread each: what :func:`run_suite` and ``learner.select`` score in."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(workers, initializer=one_torch_thread,
+                               mp_context=multiprocessing.get_context("spawn"))
 
 
 def aggregate(reports: list[dict[str, Any]]) -> dict[str, Any]:
