@@ -114,9 +114,11 @@ def test_the_default_curricula_end_in_ever_more_careful_stages(name):
     assert cur.stages[2].until_agent_steps < C.default().run.total_steps
     assert cur.max_robots == 20
     assert not cautious.uses_static_proximity
-    if name == "curriculum_rig":  # the last stage: doors weighted up, walls count as near misses
-        doors = cur.stages[4].reward_config(base)
+    if name == "curriculum_rig":  # the last stage: doors weighted up, walls count as near misses,
+        doors = cur.stages[4].reward_config(base)  # robots as near misses in time to collision
         assert doors.uses_static_proximity and doors.proximity_static_radius_m < 0.6
+        assert doors.proximity_ttc_s > 0 and doors.proximity_radius_m < cautious.proximity_radius_m
+        assert not cautious.proximity_ttc_s
         assert cur.stages[3].until_agent_steps < C.default().run.total_steps
         weights = {s.label: s.weight for s in envsim.build_source("generalist_doors").entries}
         crowds = {s.label: s.weight for s in envsim.build_source("generalist_crowds").entries}
