@@ -6,7 +6,10 @@
   (the paper) or the shortest path round the scene's walls and obstacles (``"route"``, the
   geodesic distance of Habitat's PointNav reward), which pays for the detour to a door that
   the straight distance punishes. Either way it is a potential difference, so an episode's
-  progress sums to the distance at the start minus the distance at the end.
+  progress sums to the distance at the start minus the distance at the end. ``step_reward``
+  (not in the paper; 0 by default) is added to this term on every step before the goal:
+  Habitat PointNav's "slack reward" (-0.01 there), a price on time that the potential
+  difference alone does not put (only the discount does).
 - collision (Eq. 3): ``collision_reward`` on the step a robot touches another robot, a wall or
   an obstacle.
 - rotation (Eq. 4): ``-rotation_weight * |omega|`` (rad/s), applied only when
@@ -64,6 +67,9 @@ class RewardConfig:
     proximity_ttc_s: float = 0.0
     """Time to collision with another robot (at this step's velocities) below which the
     proximity term applies too (0: off)."""
+    step_reward: float = 0.0
+    """Added to the goal term on every step a robot has not reached its goal (<= 0: a price
+    per step, Habitat's slack reward; 0: off, the paper)."""
     progress_distance: str = "auto"
     """The distance whose decrease the progress term pays: "straight" (the paper), "route" (the
     path round the static scene, :class:`envsim.route.Route`; the observation is unchanged),
@@ -105,6 +111,10 @@ class RewardConfig:
             raise ValueError(
                 f"reward.proximity_ttc_s={self.proximity_ttc_s!r} is out of range; allowed "
                 "0..10 s (0 turns the time-to-collision closeness off)")
+        if not -1.0 <= self.step_reward <= 0.0:
+            raise ValueError(
+                f"reward.step_reward={self.step_reward!r} is out of range; allowed -1..0 (a "
+                "price per step; a positive one would pay robots to stay out)")
         if self.proximity_weight < 0:
             raise ValueError(
                 f"reward.proximity_weight={self.proximity_weight!r} must be >= 0 (it is "
@@ -140,7 +150,7 @@ def reward_terms(
     on; inf where there is none); ``static_gap_m``: to the nearest wall or obstacle (needed
     when ``proximity_static_radius_m`` > 0); ``ttc_s``: to the first touch of another robot
     (:func:`time_to_collision`; needed when ``proximity_ttc_s`` > 0)."""
-    goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m)
+    goal = np.where(reached, cfg.goal_reward, cfg.progress_weight * progress_m + cfg.step_reward)
     collision = np.where(collided, cfg.collision_reward, 0.0)
     w = np.abs(omega)
     rotation = np.where(w > cfg.rotation_threshold, -cfg.rotation_weight * w, 0.0)

@@ -281,6 +281,31 @@ def test_time_to_collision_closeness_charges_closing_in_not_a_common_flow():
     assert not out.terms["proximity"][[1, 3]].any()
 
 
+def test_step_reward_prices_every_step_before_the_goal():
+    cfg = envsim.RewardConfig(step_reward=-0.05, progress_weight=2.0)
+    t = envsim.reward.reward_terms(cfg, np.array([0.1, 0.0, 0.1]), np.array([False, False, True]),
+                                   np.array([False, True, False]), np.zeros(3))
+    # moving: progress minus the price; colliding still pays it; the arriving step does not
+    np.testing.assert_allclose(t["goal"], [0.2 - 0.05, -0.05, C.GOAL_REWARD], rtol=1e-6)
+    for bad in (0.1, -2.0):
+        with pytest.raises(ValueError, match=r"step_reward=.*allowed -1\.\.0"):
+            envsim.RewardConfig(step_reward=bad)
+    # in the env: a robot standing still pays it every step until its episode ends, and robots
+    # that have left pay nothing more
+    env = envsim.SwarmEnv.from_overrides("square", seed=0, collision_ends="agent",
+                                         step_reward=-0.05)
+    env.reset(seed=0)
+    out = env.step(np.zeros((4, 2)))
+    np.testing.assert_allclose(out.terms["goal"], -0.05, rtol=1e-6)
+    np.testing.assert_allclose(out.reward, -0.05, rtol=1e-6)
+    env._pose[1] = env._pose[0] + [0.1, 0.0, 0.0]  # robots 0 and 1 touch: both leave
+    out = env.step(np.zeros((4, 2)))
+    assert out.terminated[[0, 1]].all() and not out.terminated[[2, 3]].any()
+    out = env.step(np.zeros((4, 2)))
+    np.testing.assert_allclose(out.terms["goal"], [0.0, 0.0, -0.05, -0.05], rtol=1e-6)
+    env.close()
+
+
 def test_static_gaps_are_the_surface_distances_of_yawed_boxes_and_cylinders():
     boxes = (envsim.BoxObstacle((1.0, -0.5), (0.6, 0.2), 0.7),
              envsim.BoxObstacle((-2.0, 1.5), (0.3, 0.9), -1.2),
