@@ -19,6 +19,13 @@ overall row is then ``overall (common scenes)``.
 
     python -m learner.compare docs/eval/suite_ft1943.json docs/eval/suite_default6.json
     python -m learner.compare new.json old.json --json diff.json
+    python -m learner.compare new.json orca.json --pool circles=circle6,circle10,circle16
+
+Where both reports keep each robot's extra time (``per_episode[i]["extra_time_s"]``, written
+since session 15), a second table gives the difference of mean extra time over the straight
+line, each policy's mean over its own successful robot-episodes (the reports' number), with a
+bootstrap interval over episodes, paired as above; ``--pool`` adds rows that pool scenes, as
+a group row does.
 """
 
 from __future__ import annotations
@@ -102,6 +109,45 @@ def rate_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]]
             "ci95": [float(lo), float(hi)], "paired": kind, "sign_test": sign}
 
 
+def time_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]],
+                    resamples: int = CI_RESAMPLES, seed: int = 0) -> dict[str, Any] | None:
+    """Difference A - B of the mean extra time over the straight line (s) over the scenes
+    ``a`` and ``b`` (lists of ``per_episode`` lists), each side's mean over its own successful
+    robot-episodes, as the reports' ``extra_time_s``, with a 95 % percentile bootstrap
+    interval: episodes resampled per scene, jointly for A and B where :func:`paired`. ``None``
+    where an episode has no per-robot ``extra_time_s`` (reports written before it was kept)
+    or one side has no success. Returns ``{"a", "b", "diff", "ci95", "paired"}``."""
+    if len(a) != len(b) or not a:
+        raise ValueError("time_difference needs the same, non-empty list of scenes for A and B")
+    if any("extra_time_s" not in e for side in (a, b) for eps in side for e in eps):
+        return None
+    rng = np.random.default_rng(seed)
+    tot = {s: [np.zeros(resamples), np.zeros(resamples)] for s in "ab"}
+    point = {s: [0.0, 0.0] for s in "ab"}
+    pairs = [paired(x, y) for x, y in zip(a, b, strict=True)]
+    for ea, eb, pair in zip(a, b, pairs, strict=True):
+        if not ea or not eb:
+            continue
+        ia = rng.integers(0, len(ea), (resamples, len(ea)))
+        ib = ia if pair else rng.integers(0, len(eb), (resamples, len(eb)))
+        for side, eps, i in (("a", ea, ia), ("b", eb, ib)):
+            t = [[x for x in e["extra_time_s"] if x is not None] for e in eps]
+            total, count = np.array([sum(x) for x in t]), np.array([len(x) for x in t], float)
+            tot[side][0] += total[i].sum(1)
+            tot[side][1] += count[i].sum(1)
+            point[side][0] += total.sum()
+            point[side][1] += count.sum()
+    if not point["a"][1] or not point["b"][1]:
+        return None
+    ta, tb = (point[side][0] / point[side][1] for side in "ab")
+    with np.errstate(divide="ignore", invalid="ignore"):  # a resample with no success: nan
+        diffs = tot["a"][0] / tot["a"][1] - tot["b"][0] / tot["b"][1]
+    lo, hi = np.nanpercentile(diffs, [2.5, 97.5])
+    kind: bool | str = all(pairs) or ("partly" if any(pairs) else False)
+    return {"a": float(ta), "b": float(tb), "diff": float(ta - tb),
+            "ci95": [float(lo), float(hi)], "paired": kind}
+
+
 def significant(x: dict[str, Any], alpha: float = 0.05) -> bool:
     """A row's difference is marked when its interval excludes 0 and, where episodes are
     paired, the exact sign test agrees (p < ``alpha``)."""
@@ -111,11 +157,13 @@ def significant(x: dict[str, Any], alpha: float = 0.05) -> bool:
     return x["sign_test"] is None or x["sign_test"]["p"] < alpha
 
 
-def compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str] = ("A", "B")
-            ) -> dict[str, Any]:
-    """Rows for the scenes both suite results have, their groups (A's grouping) and overall;
-    ``only_a`` / ``only_b`` list the scenes left out, and then the overall row is named
-    ``overall (common scenes)``."""
+def compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str] = ("A", "B"),
+            pools: dict[str, list[str]] | None = None) -> dict[str, Any]:
+    """Rows for the scenes both suite results have, their groups (A's grouping), the
+    ``pools`` (name -> scene labels, pooled like a group) and overall; each row has the
+    success and collision differences and, where the reports keep per-robot extra times,
+    ``extra_time`` (:func:`time_difference`, else None). ``only_a`` / ``only_b`` list the
+    scenes left out, and then the overall row is named ``overall (common scenes)``."""
     scenes = [s for s in a["scenes"] if s in b["scenes"]]
     only = {side: [s for s in r["scenes"] if s not in other["scenes"]]
             for side, r, other in (("a", a, b), ("b", b, a))}
@@ -134,15 +182,27 @@ def compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str] = ("A",
     regrouped = [s for s in scenes if b["scenes"][s].get("group", "core")
                  != a["scenes"][s].get("group", "core")]
     overall = "overall" if not only["a"] and not only["b"] else "overall (common scenes)"
+    for name, ss in (pools or {}).items():
+        missing = [s for s in ss if s not in scenes]
+        if not ss or missing:
+            raise ValueError(f"pool {name!r}: scenes {', '.join(missing) or '(none)'} are not "
+                             f"in both files; allowed: {', '.join(scenes)}")
     rows: dict[str, dict[str, Any]] = {}
     sets = [(s, [s]) for s in scenes] + [(f"group {g}", ss) for g, ss in groups.items()
-                                         if len(groups) > 1] + [(overall, scenes)]
+                                         if len(groups) > 1] \
+        + [(f"pool {n}", ss) for n, ss in (pools or {}).items()] + [(overall, scenes)]
     for name, ss in sets:
         ea = [a["scenes"][s]["per_episode"] for s in ss]
         eb = [b["scenes"][s]["per_episode"] for s in ss]
-        rows[name] = {o: rate_difference(ea, eb, o) for o in RATES}
+        rows[name] = {**{o: rate_difference(ea, eb, o) for o in RATES},
+                      "extra_time": time_difference(ea, eb)}
     return {"a": a.get("policy"), "b": b.get("policy"), "rows": rows,
             "only_a": only["a"], "only_b": only["b"], "regrouped": regrouped}
+
+
+def _kind(row: str) -> str:
+    """A row's section: scene, group, pool or overall."""
+    return row.split(" ")[0] if row.startswith(("group ", "pool ", "overall")) else "scene"
 
 
 def print_compare(result: dict[str, Any], console: Any = None) -> None:
@@ -169,8 +229,7 @@ def print_compare(result: dict[str, Any], console: Any = None) -> None:
     kind = "scene"
     for name, r in result["rows"].items():
         s, c = r["success"], r["collision"]
-        now = "group" if name.startswith("group ") else "overall" \
-            if name.startswith("overall") else "scene"
+        now = _kind(name)
         if now != kind:
             t.add_section()
         kind = now
@@ -179,8 +238,25 @@ def print_compare(result: dict[str, Any], console: Any = None) -> None:
                   f"{100 * c['a']:.1f}", f"{100 * c['b']:.1f}", d(c), p(c), pair,
                   style="bold" if now == "overall" else None)
     console.print(t)
+    timed = {n: r["extra_time"] for n, r in result["rows"].items() if r.get("extra_time")}
+    if timed:
+        t = Table(title="extra time over the straight line (s), over each policy's successes")
+        for c in ("scene", "A", "B", "A - B (95 %)", "paired"):
+            t.add_column(c, justify="left" if c == "scene" else "right")
+        kind = "scene"
+        for name, x in timed.items():
+            if _kind(name) != kind:
+                t.add_section()
+            kind = _kind(name)
+            lo, hi = x["ci95"]
+            t.add_row(name, f"{x['a']:.2f}", f"{x['b']:.2f}",
+                      f"{x['diff']:+.2f} [{lo:+.2f}, {hi:+.2f}]{'*' if lo > 0 or hi < 0 else ' '}",
+                      {True: "yes", False: "no"}.get(x["paired"], str(x["paired"])),
+                      style="bold" if kind == "overall" else None)
+        console.print(t)
     console.print("* the 95 % interval excludes 0 and, over paired episodes, the exact sign "
-                  "test has p < 0.05 (per row, not corrected for the number of rows)")
+                  "test has p < 0.05 (per row, not corrected for the number of rows; extra "
+                  "time: the interval alone)")
     for side, what in (("only_a", "only in A"), ("only_b", "only in B")):
         if result.get(side):
             console.print(f"scenes {what}, left out: {', '.join(result[side])}")
@@ -214,11 +290,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("a", help="suite result JSON of policy A (python -m learner.evaluate "
                              "--suite ... --json)")
     p.add_argument("b", help="suite result JSON of policy B")
+    p.add_argument("--pool", action="append", default=[], metavar="NAME=LABEL,LABEL",
+                   help="an extra row pooling these scenes (repeatable), e.g. "
+                        "circles=circle6,circle10,circle16,circle20")
     p.add_argument("--json", help="write the rows as JSON")
     args = p.parse_args(argv)
     try:
+        pools = {}
+        for x in args.pool:
+            name, sep, labels = x.partition("=")
+            if not sep or not name or not labels.strip(", "):
+                raise ValueError(f"--pool {x!r}: expected NAME=LABEL,LABEL")
+            pools[name] = [s.strip() for s in labels.split(",") if s.strip()]
         a, b = (load(x) for x in (args.a, args.b))
-        result = compare(a, b, names=(args.a, args.b))
+        result = compare(a, b, names=(args.a, args.b), pools=pools)
     except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -25,8 +25,8 @@ Other numbers:
   bootstrap intervals over episodes (:func:`episode_ci95`), because the robots of an episode
   are not independent trials;
 - ``per_robot``: the three rates per robot index; ``per_episode``: each episode's reset seed,
-  scene, robot count, length, outcomes and minimum separation; ``wall_s``: the evaluation's
-  wall time.
+  scene, robot count, length, outcomes, each robot's extra time (``None`` where it did not
+  succeed) and minimum separation; ``wall_s``: the evaluation's wall time.
 
 The scenario may be a fixed scene or a mix (``envsim.build_source``: a family such as
 ``bottleneck``, the ``generalist`` mix, a mix TOML), which draws every episode's scene from
@@ -529,6 +529,12 @@ def episode_ci95(per_episode: list[dict[str, Any]] | list[list[dict[str, Any]]],
     return [float(lo), float(hi)]
 
 
+def _extra_s(r: _Episode, dt_s: float) -> np.ndarray:
+    """Each robot's time in the episode minus its straight start-to-goal distance at top speed
+    (s); ``extra_time_s`` where the robot reached its goal."""
+    return r.end_step * dt_s - np.hypot(*(r.goals - r.starts).T) / EC.LINEAR_VEL_MAX
+
+
 def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
             cfg: envsim.EnvConfig, recs: list[_Episode], seed: int, deterministic: bool,
             envs: int, wall_s: float) -> dict[str, Any]:
@@ -538,8 +544,7 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
         raise RuntimeError("internal error: a robot-episode ended without an outcome")
     outcome = np.concatenate([r.outcome for r in recs])  # one per robot-episode
     end_s = np.concatenate([r.end_step for r in recs]) * cfg.dt_s
-    straight_s = np.concatenate([np.hypot(*(r.goals - r.starts).T)
-                                 for r in recs]) / EC.LINEAR_VEL_MAX
+    extra_s = np.concatenate([_extra_s(r, cfg.dt_s) for r in recs])
     ok = outcome == SUCCESS
     steps = sum(int(r.active_steps.sum()) for r in recs)
     gaps = [r.min_gap for r in recs if np.isfinite(r.min_gap)]
@@ -566,7 +571,7 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
         **rates,
         "counts": {o: int((outcome == c).sum()) for c, o in enumerate(OUTCOMES)},
         "all_success_rate": float(np.mean([(r.outcome == SUCCESS).all() for r in recs])),
-        "extra_time_s": _mean((end_s - straight_s)[ok]),
+        "extra_time_s": _mean(extra_s[ok]),
         "arrival_time_s": _mean(end_s[ok]),
         "mean_speed": sum(float(r.speed_sum.sum()) for r in recs) / steps if steps else 0.0,
         "min_separation_m": min(gaps) if gaps else None,
@@ -576,6 +581,9 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
                          "scene": r.spec.name, "n_robots": r.n,
                          "steps": int(r.end_step.max()),
                          "outcomes": [OUTCOMES[int(c)] for c in r.outcome],
+                         "extra_time_s": [round(float(t), 4) if c == SUCCESS else None
+                                          for t, c in zip(_extra_s(r, cfg.dt_s), r.outcome,
+                                                          strict=True)],
                          "min_separation_m": r.min_gap if np.isfinite(r.min_gap) else None}
                         for r in recs],
         "agent_steps": steps,

@@ -14,7 +14,7 @@ name = "pair"
 validation_seed = 10
 test_seed = 20
 episodes = 3
-max_steps = 80
+max_steps = 150
 
 [[scene]]
 label = "square"
@@ -144,3 +144,50 @@ def test_cli_prints_rows_writes_json_and_refuses_bad_input(results, tmp_path, ca
     assert main([str(tmp_path / "s.json"), str(d / "straight.json")]) == 2
     err = capsys.readouterr().err
     assert "per_episode" in err and "s.json" in err and "'square'" in err
+
+
+def test_extra_time_difference_is_the_reports_own_and_pools_scenes(results, tmp_path, capsys):
+    d, r = results
+    c = compare(r["orca"], r["straight"], pools={"both": ["square", "circle4"]})
+    assert list(c["rows"]) == ["square", "circle4", "group core", "group stress", "pool both",
+                               "overall"]
+    for label in ("square", "circle4"):
+        rep = r["orca"]["scenes"][label]
+        # each robot's extra time is kept where it succeeded, and averages to the report's
+        times = [t for e in rep["per_episode"] for t, o in zip(e["extra_time_s"], e["outcomes"],
+                                                              strict=True) if o == "success"]
+        assert all(t is None for e in rep["per_episode"]
+                   for t, o in zip(e["extra_time_s"], e["outcomes"], strict=True)
+                   if o != "success")
+        assert sum(times) / len(times) == pytest.approx(rep["extra_time_s"], abs=1e-3)
+        x = c["rows"][label]["extra_time"]
+        assert x["a"] == pytest.approx(rep["extra_time_s"], abs=1e-3)
+        assert x["paired"] is True and x["ci95"][0] <= x["diff"] <= x["ci95"][1]
+    # a pool of every scene is the overall row; the overall is the suite's pooled number
+    assert c["rows"]["pool both"] == c["rows"]["overall"]
+    assert c["rows"]["overall"]["extra_time"]["a"] == pytest.approx(
+        r["orca"]["overall"]["extra_time_s"], abs=1e-3)
+    # against itself: no difference; shifted by one second: exactly one second, any resample
+    same = compare(r["orca"], r["orca"])["rows"]["overall"]["extra_time"]
+    assert same["diff"] == 0.0 and same["ci95"] == [0.0, 0.0]
+    slow = json.loads(json.dumps(r["orca"]))
+    for rep in slow["scenes"].values():
+        for e in rep["per_episode"]:
+            e["extra_time_s"] = [None if t is None else t + 1.0 for t in e["extra_time_s"]]
+    x = compare(slow, r["orca"])["rows"]["overall"]["extra_time"]
+    assert x["diff"] == pytest.approx(1.0) and x["ci95"] == pytest.approx([1.0, 1.0])
+    # a report from before per-robot times were kept: no extra-time row, the rates still work
+    old = json.loads(json.dumps(r["orca"]))
+    for rep in old["scenes"].values():
+        for e in rep["per_episode"]:
+            e.pop("extra_time_s")
+    row = compare(old, r["straight"])["rows"]["overall"]
+    assert row["extra_time"] is None and row["success"]["paired"] is True
+    with pytest.raises(ValueError, match="pool 'p': scenes nope are not in both files"):
+        compare(r["orca"], r["straight"], pools={"p": ["square", "nope"]})
+    assert main([str(d / "orca.json"), str(d / "straight.json"),
+                 "--pool", "both=square,circle4"]) == 0
+    out = capsys.readouterr().out
+    assert "extra time over the straight line" in out and "pool both" in out
+    assert main([str(d / "orca.json"), str(d / "straight.json"), "--pool", "both"]) == 2
+    assert "expected NAME=LABEL,LABEL" in capsys.readouterr().err
