@@ -164,6 +164,21 @@ class Curriculum:
 
     A stage's ``reward`` table overrides fields of the run's ``env.reward`` while it lasts
     (:meth:`envsim.SwarmEnv.set_reward`); a stage without one uses ``env.reward`` as is.
+
+    ``extends = "curriculum_rig"`` (a built-in curriculum or a path, relative to this file)
+    starts from that curriculum's stages: a ``[[stage]]`` whose ``label`` names one of them
+    changes only the fields it gives (its ``reward`` key by key; ``reward = {}`` keeps the
+    base's), and a new label is a stage appended after them::
+
+        name = "brisk"
+        extends = "curriculum_rig"
+        [[stage]]
+        label = "doors"                 # the base's last stage now ends at 6.5M
+        until_agent_steps = 6500000
+        [[stage]]
+        label = "brisk"                 # and a new one follows (its reward overrides
+        scenario = "generalist_doors"   # env.reward, not the stage before it)
+        reward = { step_reward = -0.05, collision_reward = -30.0 }
     """
 
     name: str
@@ -264,11 +279,7 @@ def load_curriculum(path: str | Path) -> Curriculum:
     """Load a :class:`Curriculum` from TOML (format in its docstring); each stage's
     ``scenario`` is resolved by :func:`build_source`, relative paths against this file."""
     path = Path(path)
-    raw = read_toml(path, "curriculum")
-    extra = set(raw) - {"name", "stage"}
-    if extra or not isinstance(raw.get("stage"), list):
-        raise ScenarioError(f"{path}: a curriculum has name and [[stage]] tables; got "
-                            f"{sorted(raw)}")
+    raw = _curriculum_raw(path, ())
     stages = []
     for k, st in enumerate(raw["stage"]):
         where = f"{path}: stage[{k}]"
@@ -290,9 +301,7 @@ def load_curriculum(path: str | Path) -> Curriculum:
         if succ is not None and (isinstance(succ, bool) or not isinstance(succ, int | float)
                                  or not 0 < succ <= 1):
             raise ScenarioError(f"{where}: until_success = {succ!r}; allowed: 0 < x <= 1")
-        name = str(st["scenario"])
-        local = path.parent / name
-        target = str(local) if name.endswith(".toml") and local.is_file() else name
+        target = _stage_target(st, path.parent)
         try:
             src = build_source(target)
         except ScenarioError as e:
@@ -301,13 +310,71 @@ def load_curriculum(path: str | Path) -> Curriculum:
             raise ScenarioError(f"{where}: a stage cannot be a curriculum")
         try:
             stages.append(Stage(src, steps, None if succ is None else float(succ),
-                                str(st.get("label", name)), tuple(sorted(rew.items()))))
+                                str(st.get("label", st["scenario"])),
+                                tuple(sorted(rew.items()))))
         except ScenarioError as e:
             raise ScenarioError(f"{where}: {e}") from None
     try:
         return Curriculum(str(raw.get("name", path.stem)), tuple(stages))
     except ScenarioError as e:
         raise ScenarioError(f"{path}: {e}") from None
+
+
+def _stage_target(st: Mapping[str, Any], base_dir: Path) -> str:
+    """A stage's ``scenario``, a .toml path next to its file made absolute."""
+    name = str(st["scenario"])
+    local = base_dir / name
+    return str(local.resolve()) if name.endswith(".toml") and local.is_file() else name
+
+
+def _curriculum_raw(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """A curriculum file's parsed TOML with ``extends`` resolved: the base's stages (their
+    scenario paths made absolute) merged with this file's by label."""
+    raw = read_toml(path, "curriculum")
+    extra = set(raw) - {"name", "stage", "extends"}
+    if extra or not isinstance(raw.get("stage"), list):
+        raise ScenarioError(f"{path}: a curriculum has name, extends and [[stage]] tables; "
+                            f"got {sorted(raw)}")
+    if "extends" not in raw:
+        return raw
+    base_name = raw["extends"]
+    if not isinstance(base_name, str) or not base_name:
+        raise ScenarioError(f"{path}: extends = {base_name!r}; allowed: a built-in curriculum "
+                            "name or a path to a curriculum .toml")
+    local = path.parent / base_name
+    base = local if local.is_file() else SCENES_DIR / f"{base_name}.toml" \
+        if base_name in builtin_mixes() else None
+    if base is None or _file_kind(base) != "curriculum":
+        curricula = [m for m in builtin_mixes() if _file_kind(SCENES_DIR / f"{m}.toml")
+                     == "curriculum"]
+        raise ScenarioError(f"{path}: extends = {base_name!r} is not a curriculum; allowed: "
+                            f"{', '.join(curricula)} or a path to a curriculum .toml")
+    here = path.resolve()
+    if here in chain or base.resolve() in (*chain, here):
+        raise ScenarioError(f"{path}: extends {base_name!r} in a loop")
+    stages = []
+    for st in _curriculum_raw(base, (*chain, here))["stage"]:
+        stages.append({**st, "label": str(st.get("label", st["scenario"])),
+                       "scenario": _stage_target(st, base.parent)}
+                      if isinstance(st, Mapping) and "scenario" in st else st)
+    labels = [str(st.get("label", st.get("scenario"))) if isinstance(st, Mapping) else None
+              for st in stages]
+    for k, st in enumerate(raw["stage"]):
+        label = st.get("label") if isinstance(st, Mapping) else None
+        if label is None:
+            raise ScenarioError(f"{path}: stage[{k}] needs a label in a curriculum that "
+                                f"extends another (to change one of {labels} or add a stage)")
+        if label in labels:
+            i = labels.index(label)
+            merged = {**stages[i], **st}
+            if isinstance(st.get("reward"), Mapping) and isinstance(stages[i].get("reward"),
+                                                                     Mapping):
+                merged["reward"] = {**stages[i]["reward"], **st["reward"]}
+            stages[i] = merged
+        else:
+            stages.append(dict(st))
+            labels.append(label)
+    return {"name": raw.get("name", path.stem), "stage": stages}
 
 
 def load_mix(path: str | Path) -> SceneMix:

@@ -54,6 +54,60 @@ def test_curriculum_toml_and_errors(tmp_path):
             load_curriculum(p)
 
 
+def test_a_curriculum_extends_another_by_stage_label(tmp_path):
+    rig = load_curriculum(envsim.mix.SCENES_DIR / "curriculum_rig.toml")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "one.toml").write_text('name = "one"\n[[scene]]\ngenerator = "swap"\n')
+    (tmp_path / "sub" / "base.toml").write_text(
+        'name = "base"\n[[stage]]\nscenario = "one.toml"\nuntil_agent_steps = 10\n'
+        'reward = { proximity_weight = 0.5, proximity_radius_m = 0.4 }\n'
+        '[[stage]]\nlabel = "last"\nscenario = "crossing"\n')
+    child = tmp_path / "child.toml"
+    child.write_text(
+        'name = "child"\nextends = "sub/base.toml"\n'
+        '[[stage]]\nlabel = "one.toml"\nreward = { proximity_radius_m = 0.2 }\n'
+        '[[stage]]\nlabel = "last"\nuntil_agent_steps = 30\n'
+        '[[stage]]\nlabel = "new"\nscenario = "corridor"\n')
+    cur = load_curriculum(child)
+    assert cur.name == "child" and [st.label for st in cur.stages] == ["one.toml", "last", "new"]
+    first, last, new = cur.stages
+    # the base's relative scene path is resolved next to the base, not the child
+    assert first.source.name == "one" and first.until_agent_steps == 10
+    assert dict(first.reward) == {"proximity_weight": 0.5, "proximity_radius_m": 0.2}
+    assert last.source.name == "crossing" and last.until_agent_steps == 30
+    assert new.source.name == "corridor" and new.reward == ()
+    # a built-in base by name; the preset's stages as they are, then the child's
+    (tmp_path / "rig.toml").write_text(
+        'extends = "curriculum_rig"\n[[stage]]\nlabel = "doors"\nuntil_agent_steps = 6500000\n'
+        '[[stage]]\nlabel = "brisk"\nscenario = "generalist_doors"\n'
+        'reward = { step_reward = -0.05 }\n')
+    ext = load_curriculum(tmp_path / "rig.toml")
+    assert ext.name == "rig" and ext.stages[:4] == rig.stages[:4]
+    assert ext.stages[4].reward == rig.stages[4].reward
+    assert ext.stages[4].until_agent_steps == 6500000 and rig.stages[4].until_agent_steps is None
+    assert ext.stages[5].reward == (("step_reward", -0.05),)
+    # errors name the file and what is allowed
+    for body, match in (
+            ('extends = "nope"\n[[stage]]\nlabel = "x"\nscenario = "swap"\n',
+             "extends = 'nope' is not a curriculum; allowed: .*curriculum_rig"),
+            ('extends = "generalist"\n[[stage]]\nlabel = "x"\nscenario = "swap"\n',
+             "extends = 'generalist' is not a curriculum"),
+            ('extends = "curriculum_rig"\n[[stage]]\nscenario = "swap"\n',
+             r"stage\[0\] needs a label .* extends"),
+            ('extends = 3\n[[stage]]\nlabel = "x"\nscenario = "swap"\n',
+             "extends = 3; allowed"),
+            ('extends = "bad.toml"\n[[stage]]\nlabel = "x"\nscenario = "swap"\n',
+             "in a loop")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(body)
+        with pytest.raises(envsim.ScenarioError, match=match):
+            load_curriculum(bad)
+    # a new stage without a scenario is not made up
+    bad.write_text('extends = "curriculum_rig"\n[[stage]]\nlabel = "x"\n')
+    with pytest.raises(envsim.ScenarioError, match=r"stage\[5\] needs scenario"):
+        load_curriculum(bad)
+
+
 def test_worker_moves_to_the_next_stage_at_its_next_episodes(tmp_path):
     cur = envsim.build_source(two_stages(tmp_path))
     w = RolloutWorker(0, envsim.EnvConfig(max_steps=3), cur, n_envs=2, fragment_steps=4,
