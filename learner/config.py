@@ -355,15 +355,19 @@ def default() -> TrainConfig:
       3, trained without it, failed mostly by collisions (31 % -> 16 %). From 4.5M to 5.5M
       the ``cautious`` stage: collisions -30 and the near-miss penalty from 0.6 m at weight
       0.5, because release 5 (which ended at 6M) still lost 15-23 % of robots on circles of
-      10-16 to collisions, never to timeouts. From 5.5M to the end (7M, ~2.6 h on 2 cores:
-      the rig costs ~1.3x per agent-step) the ``doors`` stage: bottlenecks weighted 4 instead
+      10-16 to collisions, never to timeouts. From 5.5M to 6.5M the ``doors`` stage:
+      bottlenecks weighted 4 instead
       of 2 (``generalist_doors.toml``), walls and obstacles in the near-miss term below
       0.3 m (``proximity_static_radius_m``), because release 7 took doors at full speed and
       half its bottleneck collisions were with the wall (release 8 fine-tuned release 7 so:
       bottleneck 94.5 % -> 100 %), and near misses to other robots measured in time to
       collision (``proximity_ttc_s = 1.5``, radius 0.2 m instead of 0.6 m), which charges
       closing in rather than passing close in a common flow (release 9: extra time over the
-      straight line 2.95 s -> 2.09 s on the standard suite, ORCA 2.07).
+      straight line 2.95 s -> 2.09 s on the standard suite, ORCA 2.07). From 6.5M to the
+      end (7M, ~2.7 h on 2 cores: the rig costs ~1.3x per agent-step) the ``brisk`` stage:
+      the same with a price on time, ``step_reward = -0.03`` per step before the goal
+      (Habitat's slack reward; release 10: circles level with ORCA, 2.36 s against 2.35,
+      where release 9 was 2.44).
     - a rig of two 100-degree depth cameras turned +-50 degrees, 80 x 40 px each, side by
       side in one 160 x 40 image (``DEFAULT_CAMERA``; release 6 had one 120-degree camera at
       120 x 40, the paper 60 degrees at 80 x 64, kept by ``paper``): release 6's circle

@@ -50,7 +50,8 @@ def test_default_preset_differs_where_documented():
     env_cfg, cur = C.build_env(d.env)
     assert isinstance(cur, envsim.Curriculum)
     assert [s.source.name for s in cur.stages] == ["starter", "generalist", "generalist_crowds",
-                                                   "generalist_crowds", "generalist_doors"]
+                                                   "generalist_crowds", "generalist_doors",
+                                                   "generalist_doors"]
     assert env_cfg.camera.noise_scale > 0 and env_cfg.camera.dropout > 0
     paper_cfg, _ = C.build_env(C.paper().env)
     assert paper_cfg.camera.noise_scale == 0 and paper_cfg.camera.dropout == 0

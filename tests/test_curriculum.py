@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -77,15 +78,19 @@ def test_a_curriculum_extends_another_by_stage_label(tmp_path):
     assert last.source.name == "crossing" and last.until_agent_steps == 30
     assert new.source.name == "corridor" and new.reward == ()
     # a built-in base by name; the preset's stages as they are, then the child's
+    last = rig.stages[-1].label
     (tmp_path / "rig.toml").write_text(
-        'extends = "curriculum_rig"\n[[stage]]\nlabel = "doors"\nuntil_agent_steps = 6500000\n'
-        '[[stage]]\nlabel = "brisk"\nscenario = "generalist_doors"\n'
-        'reward = { step_reward = -0.05 }\n')
+        f'extends = "curriculum_rig"\n[[stage]]\nlabel = "{last}"\nuntil_agent_steps = 9000000\n'
+        'reward = { step_reward = -0.05 }\n'
+        '[[stage]]\nlabel = "extra"\nscenario = "generalist_doors"\n')
     ext = load_curriculum(tmp_path / "rig.toml")
-    assert ext.name == "rig" and ext.stages[:4] == rig.stages[:4]
-    assert ext.stages[4].reward == rig.stages[4].reward
-    assert ext.stages[4].until_agent_steps == 6500000 and rig.stages[4].until_agent_steps is None
-    assert ext.stages[5].reward == (("step_reward", -0.05),)
+    n = len(rig.stages)
+    assert ext.name == "rig" and len(ext.stages) == n + 1
+    assert ext.stages[:n - 1] == rig.stages[:n - 1]
+    assert dict(ext.stages[n - 1].reward) == {**dict(rig.stages[-1].reward), "step_reward": -0.05}
+    assert ext.stages[n - 1].until_agent_steps == 9000000
+    assert rig.stages[-1].until_agent_steps is None
+    assert ext.stages[n].label == "extra" and ext.stages[n].reward == ()
     # errors name the file and what is allowed
     for body, match in (
             ('extends = "nope"\n[[stage]]\nlabel = "x"\nscenario = "swap"\n',
@@ -104,7 +109,7 @@ def test_a_curriculum_extends_another_by_stage_label(tmp_path):
             load_curriculum(bad)
     # a new stage without a scenario is not made up
     bad.write_text('extends = "curriculum_rig"\n[[stage]]\nlabel = "x"\n')
-    with pytest.raises(envsim.ScenarioError, match=r"stage\[5\] needs scenario"):
+    with pytest.raises(envsim.ScenarioError, match=r"stage\[\d+\] needs scenario"):
         load_curriculum(bad)
 
 
@@ -158,8 +163,8 @@ def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
 def test_the_default_curricula_end_in_ever_more_careful_stages(name):
     cur = envsim.build_source(name)
     labels = ["starter", "generalist", "careful", "cautious"]
-    assert [st.label for st in cur.stages] == labels + (["doors"] if name == "curriculum_rig"
-                                                        else [])
+    assert [st.label for st in cur.stages] == labels + (["doors", "brisk"]
+                                                        if name == "curriculum_rig" else [])
     base = envsim.RewardConfig()
     careful, cautious = (st.reward_config(base) for st in cur.stages[2:4])
     assert careful.uses_proximity and careful.collision_reward < base.collision_reward
@@ -174,6 +179,11 @@ def test_the_default_curricula_end_in_ever_more_careful_stages(name):
         assert doors.proximity_ttc_s > 0 and doors.proximity_radius_m < cautious.proximity_radius_m
         assert not cautious.proximity_ttc_s
         assert cur.stages[3].until_agent_steps < C.default().run.total_steps
+        # then the same with a price on time (release 10), before the run's end
+        brisk = cur.stages[5].reward_config(base)
+        assert brisk.step_reward < 0 and not doors.step_reward
+        assert brisk == replace(doors, step_reward=brisk.step_reward)
+        assert cur.stages[4].until_agent_steps < C.default().run.total_steps
         weights = {s.label: s.weight for s in envsim.build_source("generalist_doors").entries}
         crowds = {s.label: s.weight for s in envsim.build_source("generalist_crowds").entries}
         assert weights["bottleneck"] > crowds["bottleneck"]
