@@ -59,6 +59,32 @@ def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
     return [by_update[u] for u in sorted(by_update)]
 
 
+def still_running(run_dir: str | Path) -> str | None:
+    """A warning when the run's ``metrics.jsonl`` has updates past its newest checkpoint, as
+    while it is still training (its last updates are then not candidates); None otherwise."""
+    run_dir = Path(run_dir)
+    d, metrics = run_dir / "checkpoints", run_dir / "metrics.jsonl"
+    if not metrics.is_file() or not d.is_dir():
+        return None
+    logged = None
+    for line in metrics.read_text().splitlines():
+        try:
+            logged = int(json.loads(line)["update"])
+        except (ValueError, KeyError, TypeError):
+            continue  # a line being written, or not a row
+    saved = []
+    for p in ([d / ckpt.LATEST] if (d / ckpt.LATEST).is_file() else []) + ckpt.numbered(d)[-1:]:
+        try:
+            saved.append(int(ckpt.load_checkpoint(p)["update"]))
+        except ckpt.CheckpointError:
+            continue
+    if logged is None or not saved or logged <= max(saved):
+        return None
+    return (f"{run_dir}: metrics.jsonl goes to update {logged} but the newest checkpoint is "
+            f"update {max(saved)}; if the run is still training, its last updates are not "
+            "candidates (wait for its [done] line)")
+
+
 def rank_key(result: dict[str, Any]) -> tuple[float, float, float, int]:
     """The selection rule (:data:`RULE`) as a sort key, larger is better."""
     o = result["overall"]
@@ -153,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         paths = [Path(c) for c in args.candidates] if args.candidates else \
             candidates(args.run_dir, args.last)
+        warning = still_running(args.run_dir) if args.run_dir else None
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr)
         missing = [str(c) for c in paths if not c.is_file()]
         if missing:
             raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")

@@ -9,7 +9,7 @@ import pytest
 
 from learner.evaluate import EvaluationError, load_policy
 from learner.main import main as train
-from learner.select import candidates, main, rank_key, select
+from learner.select import candidates, main, rank_key, select, still_running
 
 
 @pytest.fixture(scope="module")
@@ -85,3 +85,25 @@ def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_pat
     assert "nope.pt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([str(run), "--candidates", str(pol)])
+
+
+def test_a_run_still_training_is_named_before_its_last_updates_are_missed(run, tmp_path, capsys):
+    assert still_running(run) is None  # finished: its last update has a checkpoint
+    live = tmp_path / "live"
+    shutil.copytree(run, live)
+    rows = (live / "metrics.jsonl").read_text().splitlines()
+    last = json.loads(rows[-1])["update"]
+    with (live / "metrics.jsonl").open("a") as f:  # two more updates, one half written
+        f.write(json.dumps({**json.loads(rows[-1]), "update": last + 2}) + "\n{\"upd")
+    msg = still_running(live)
+    assert msg and f"update {last + 2}" in msg and f"checkpoint is update {last}" in msg
+    assert main([str(live), "--last", "1", "--suite", "tiny", "--episodes", "1",
+                 "--envs", "1"]) == 0
+    assert "warning:" in capsys.readouterr().err  # and the selection goes on
+    assert main(["--candidates", str(tmp_path / "nope.pt"), "--suite", "tiny"]) == 2
+    assert "warning" not in capsys.readouterr().err  # --candidates: no run dir to look at
+    (live / "checkpoints" / "best.pt").unlink()
+    for p in (live / "checkpoints").glob("ckpt_*.pt"):
+        p.unlink()
+    (live / "checkpoints" / "latest.pt").write_bytes(b"torn")
+    assert still_running(live) is None  # nothing readable to compare with
