@@ -349,8 +349,8 @@ def _curriculum_raw(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
                      == "curriculum"]
         raise ScenarioError(f"{path}: extends = {base_name!r} is not a curriculum; allowed: "
                             f"{', '.join(curricula)} or a path to a curriculum .toml")
-    here = path.resolve()
-    if here in chain or base.resolve() in (*chain, here):
+    here = path.resolve()  # chain: the files extending this one, each checked so already
+    if base.resolve() in (*chain, here):
         raise ScenarioError(f"{path}: extends {base_name!r} in a loop")
     stages = []
     for st in _curriculum_raw(base, (*chain, here))["stage"]:

@@ -63,6 +63,40 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+def _pooled_ratio(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]],
+                  values: Any, resamples: int, seed: int) -> tuple | None:
+    """The stratified bootstrap under both differences: ``values(episodes) -> (num, den)``,
+    one pair of arrays per episode; each side's point is sum(num) / sum(den) over the scenes,
+    and each scene's episodes are resampled on their own, jointly for A and B where
+    :func:`paired`. Returns ``(ra, rb, diffs, paired_kind, [(num_a, num_b) per paired
+    scene])``, or None where one side has no denominator at all."""
+    rng = np.random.default_rng(seed)
+    tot = {s: [np.zeros(resamples), np.zeros(resamples)] for s in "ab"}
+    point = {s: [0.0, 0.0] for s in "ab"}
+    pairs = [paired(x, y) for x, y in zip(a, b, strict=True)]
+    matched = []
+    for ea, eb, pair in zip(a, b, pairs, strict=True):
+        if not ea or not eb:
+            continue
+        (ka, na), (kb, nb) = values(ea), values(eb)
+        ia = rng.integers(0, na.size, (resamples, na.size))
+        ib = ia if pair else rng.integers(0, nb.size, (resamples, nb.size))
+        for side, k, n, i in (("a", ka, na, ia), ("b", kb, nb, ib)):
+            tot[side][0] += k[i].sum(1)
+            tot[side][1] += n[i].sum(1)
+            point[side][0] += k.sum()
+            point[side][1] += n.sum()
+        if pair:
+            matched.append((ka, kb))
+    if not point["a"][1] or not point["b"][1]:
+        return None
+    ra, rb = (point[side][0] / point[side][1] for side in "ab")
+    with np.errstate(divide="ignore", invalid="ignore"):  # a resample with no denominator: nan
+        diffs = tot["a"][0] / tot["a"][1] - tot["b"][0] / tot["b"][1]
+    kind: bool | str = all(pairs) or ("partly" if any(pairs) else False)
+    return ra, rb, diffs, kind, matched
+
+
 def rate_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]],
                     outcome: str = "success", resamples: int = CI_RESAMPLES,
                     seed: int = 0) -> dict[str, Any]:
@@ -77,36 +111,23 @@ def rate_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]]
     a handful of discordant episodes gives a percentile interval that excludes 0 too easily."""
     if len(a) != len(b) or not a:
         raise ValueError("rate_difference needs the same, non-empty list of scenes for A and B")
-    rng = np.random.default_rng(seed)
-    tot = {s: [np.zeros(resamples), np.zeros(resamples)] for s in "ab"}
-    point = {s: [0.0, 0.0] for s in "ab"}
-    pairs = [paired(x, y) for x, y in zip(a, b, strict=True)]
-    more = [0, 0]
-    for ea, eb, pair in zip(a, b, pairs, strict=True):
-        if not ea or not eb:
-            continue
-        ka, na = episode_counts(ea, outcome)
-        kb, nb = episode_counts(eb, outcome)
-        ia = rng.integers(0, na.size, (resamples, na.size))
-        ib = ia if pair else rng.integers(0, nb.size, (resamples, nb.size))
-        for side, k, n, i in (("a", ka, na, ia), ("b", kb, nb, ib)):
-            tot[side][0] += k[i].sum(1)
-            tot[side][1] += n[i].sum(1)
-            point[side][0] += k.sum()
-            point[side][1] += n.sum()
-        if pair:
-            more[0] += int((ka > kb).sum())
-            more[1] += int((kb > ka).sum())
-    if not point["a"][1] or not point["b"][1]:
+    pooled = _pooled_ratio(a, b, lambda eps: episode_counts(eps, outcome), resamples, seed)
+    if pooled is None:
         raise ValueError("rate_difference: no robot-episodes on one side")
-    ra, rb = (point[side][0] / point[side][1] for side in "ab")
-    diffs = tot["a"][0] / tot["a"][1] - tot["b"][0] / tot["b"][1]
+    ra, rb, diffs, kind, matched = pooled
     lo, hi = np.percentile(diffs, [2.5, 97.5])
-    kind: bool | str = all(pairs) or ("partly" if any(pairs) else False)
-    sign = {"a_more": more[0], "b_more": more[1], "p": sign_test_p(*more)} if any(pairs) \
+    more = [sum(int((x > y).sum()) for x, y in matched),
+            sum(int((y > x).sum()) for x, y in matched)]
+    sign = {"a_more": more[0], "b_more": more[1], "p": sign_test_p(*more)} if kind \
         else None
     return {"a": float(ra), "b": float(rb), "diff": float(ra - rb),
             "ci95": [float(lo), float(hi)], "paired": kind, "sign_test": sign}
+
+
+def _extra_times(eps: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode: the sum of its successful robots' extra times, and their count."""
+    t = [[x for x in e["extra_time_s"] if x is not None] for e in eps]
+    return np.array([sum(x) for x in t], float), np.array([len(x) for x in t], float)
 
 
 def time_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]],
@@ -121,29 +142,11 @@ def time_difference(a: list[list[dict[str, Any]]], b: list[list[dict[str, Any]]]
         raise ValueError("time_difference needs the same, non-empty list of scenes for A and B")
     if any("extra_time_s" not in e for side in (a, b) for eps in side for e in eps):
         return None
-    rng = np.random.default_rng(seed)
-    tot = {s: [np.zeros(resamples), np.zeros(resamples)] for s in "ab"}
-    point = {s: [0.0, 0.0] for s in "ab"}
-    pairs = [paired(x, y) for x, y in zip(a, b, strict=True)]
-    for ea, eb, pair in zip(a, b, pairs, strict=True):
-        if not ea or not eb:
-            continue
-        ia = rng.integers(0, len(ea), (resamples, len(ea)))
-        ib = ia if pair else rng.integers(0, len(eb), (resamples, len(eb)))
-        for side, eps, i in (("a", ea, ia), ("b", eb, ib)):
-            t = [[x for x in e["extra_time_s"] if x is not None] for e in eps]
-            total, count = np.array([sum(x) for x in t]), np.array([len(x) for x in t], float)
-            tot[side][0] += total[i].sum(1)
-            tot[side][1] += count[i].sum(1)
-            point[side][0] += total.sum()
-            point[side][1] += count.sum()
-    if not point["a"][1] or not point["b"][1]:
+    pooled = _pooled_ratio(a, b, _extra_times, resamples, seed)
+    if pooled is None:
         return None
-    ta, tb = (point[side][0] / point[side][1] for side in "ab")
-    with np.errstate(divide="ignore", invalid="ignore"):  # a resample with no success: nan
-        diffs = tot["a"][0] / tot["a"][1] - tot["b"][0] / tot["b"][1]
+    ta, tb, diffs, kind, _ = pooled
     lo, hi = np.nanpercentile(diffs, [2.5, 97.5])
-    kind: bool | str = all(pairs) or ("partly" if any(pairs) else False)
     return {"a": float(ta), "b": float(tb), "diff": float(ta - tb),
             "ci95": [float(lo), float(hi)], "paired": kind}
 
@@ -205,18 +208,34 @@ def _kind(row: str) -> str:
     return row.split(" ")[0] if row.startswith(("group ", "pool ", "overall")) else "scene"
 
 
-def print_compare(result: dict[str, Any], console: Any = None) -> None:
-    """The rows as a rich table; scenes left out and regrouped scenes as notes below it."""
+def _table(title: str, columns: tuple[str, ...], rows: Any) -> Any:
+    """A rich table of ``(row name, cells)``: a section per kind of row (scene, group, pool,
+    overall), the overall row bold."""
     from rich.table import Table
 
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c, justify="left" if c == "scene" else "right")
+    kind = "scene"
+    for name, cells in rows:
+        if _kind(name) != kind:
+            t.add_section()
+        kind = _kind(name)
+        t.add_row(name, *cells, style="bold" if kind == "overall" else None)
+    return t
+
+
+def _paired_text(x: dict[str, Any]) -> str:
+    return {True: "yes", False: "no"}.get(x["paired"], str(x["paired"]))
+
+
+def print_compare(result: dict[str, Any], console: Any = None) -> None:
+    """The rows as rich tables (rates; extra time where both reports keep it); scenes left out
+    and regrouped scenes as notes below them."""
     from learner.display import table_console
 
     if console is None:
         console = table_console()
-    t = Table(title=f"A = {result['a']}  vs  B = {result['b']}")
-    for c in ("scene", "success A", "success B", "A - B (95 %)", "sign p", "collision A",
-              "collision B", "A - B (95 %)", "sign p", "paired"):
-        t.add_column(c, justify="left" if c == "scene" else "right")
 
     def d(x: dict[str, Any]) -> str:
         lo, hi = x["ci95"]
@@ -226,34 +245,26 @@ def print_compare(result: dict[str, Any], console: Any = None) -> None:
     def p(x: dict[str, Any]) -> str:
         return "-" if x["sign_test"] is None else f"{x['sign_test']['p']:.3f}"
 
-    kind = "scene"
-    for name, r in result["rows"].items():
-        s, c = r["success"], r["collision"]
-        now = _kind(name)
-        if now != kind:
-            t.add_section()
-        kind = now
-        pair = {True: "yes", False: "no"}.get(s["paired"], str(s["paired"]))
-        t.add_row(name, f"{100 * s['a']:.1f}", f"{100 * s['b']:.1f}", d(s), p(s),
-                  f"{100 * c['a']:.1f}", f"{100 * c['b']:.1f}", d(c), p(c), pair,
-                  style="bold" if now == "overall" else None)
-    console.print(t)
-    timed = {n: r["extra_time"] for n, r in result["rows"].items() if r.get("extra_time")}
+    console.print(_table(
+        f"A = {result['a']}  vs  B = {result['b']}",
+        ("scene", "success A", "success B", "A - B (95 %)", "sign p", "collision A",
+         "collision B", "A - B (95 %)", "sign p", "paired"),
+        ((name, (f"{100 * s['a']:.1f}", f"{100 * s['b']:.1f}", d(s), p(s),
+                 f"{100 * c['a']:.1f}", f"{100 * c['b']:.1f}", d(c), p(c), _paired_text(s)))
+         for name, s, c in ((n, r["success"], r["collision"])
+                            for n, r in result["rows"].items()))))
+
+    def dt(x: dict[str, Any]) -> str:
+        lo, hi = x["ci95"]
+        return f"{x['diff']:+.2f} [{lo:+.2f}, {hi:+.2f}]{'*' if lo > 0 or hi < 0 else ' '}"
+
+    timed = [(n, r["extra_time"]) for n, r in result["rows"].items() if r.get("extra_time")]
     if timed:
-        t = Table(title="extra time over the straight line (s), over each policy's successes")
-        for c in ("scene", "A", "B", "A - B (95 %)", "paired"):
-            t.add_column(c, justify="left" if c == "scene" else "right")
-        kind = "scene"
-        for name, x in timed.items():
-            if _kind(name) != kind:
-                t.add_section()
-            kind = _kind(name)
-            lo, hi = x["ci95"]
-            t.add_row(name, f"{x['a']:.2f}", f"{x['b']:.2f}",
-                      f"{x['diff']:+.2f} [{lo:+.2f}, {hi:+.2f}]{'*' if lo > 0 or hi < 0 else ' '}",
-                      {True: "yes", False: "no"}.get(x["paired"], str(x["paired"])),
-                      style="bold" if kind == "overall" else None)
-        console.print(t)
+        console.print(_table(
+            "extra time over the straight line (s), over each policy's successes",
+            ("scene", "A", "B", "A - B (95 %)", "paired"),
+            ((name, (f"{x['a']:.2f}", f"{x['b']:.2f}", dt(x), _paired_text(x)))
+             for name, x in timed)))
     console.print("* the 95 % interval excludes 0 and, over paired episodes, the exact sign "
                   "test has p < 0.05 (per row, not corrected for the number of rows; extra "
                   "time: the interval alone)")

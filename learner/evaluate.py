@@ -544,7 +544,8 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
         raise RuntimeError("internal error: a robot-episode ended without an outcome")
     outcome = np.concatenate([r.outcome for r in recs])  # one per robot-episode
     end_s = np.concatenate([r.end_step for r in recs]) * cfg.dt_s
-    extra_s = np.concatenate([_extra_s(r, cfg.dt_s) for r in recs])
+    extras = [_extra_s(r, cfg.dt_s) for r in recs]
+    extra_s = np.concatenate(extras)
     ok = outcome == SUCCESS
     steps = sum(int(r.active_steps.sum()) for r in recs)
     gaps = [r.min_gap for r in recs if np.isfinite(r.min_gap)]
@@ -582,10 +583,9 @@ def _report(pol: Policy, source: envsim.ScenarioSpec | envsim.SceneMix,
                          "steps": int(r.end_step.max()),
                          "outcomes": [OUTCOMES[int(c)] for c in r.outcome],
                          "extra_time_s": [round(float(t), 4) if c == SUCCESS else None
-                                          for t, c in zip(_extra_s(r, cfg.dt_s), r.outcome,
-                                                          strict=True)],
+                                          for t, c in zip(x, r.outcome, strict=True)],
                          "min_separation_m": r.min_gap if np.isfinite(r.min_gap) else None}
-                        for r in recs],
+                        for r, x in zip(recs, extras, strict=True)],
         "agent_steps": steps,
         "agent_steps_per_s": steps / wall_s if wall_s > 0 else 0.0,
         "settings": {"seed": seed, "max_steps": cfg.max_steps, "deterministic": deterministic,
