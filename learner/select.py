@@ -9,11 +9,18 @@ pick is made:
 
 - candidates: ``best.pt``, the last ``--last`` numbered checkpoints and ``latest.pt``, one
   per update (``--candidates`` names files instead);
-- rank: overall success, then the ``core`` group's success (the scenes of the acceptance
-  bar), then fewer collisions, then the later update.
+- rank (``--rule success``, the default): overall success, then the ``core`` group's
+  success (the scenes of the acceptance bar), then fewer collisions, then the later update;
+- or (``--rule bar``) first the candidates that meet the release bar on every scene of the
+  split (:data:`BAR`: >= 95 % success and <= 3 % collisions outside the ``stress`` group,
+  >= 85 % success in it), among them the shorter mean extra time over ``--speed-scenes``
+  (default: the suite's circle scenes), then the success rule. Several training draws of
+  one recipe each meet the bar or not by a few episodes; this picks the fastest of those that
+  do, on validation seeds.
 
     python -m learner.select runs/default --last 3 --episodes 20
     python -m learner.select runs/default --export policies/default.pt --json select.json
+    python -m learner.select --candidates runs/a/checkpoints/latest.pt runs/b/... --rule bar
     python -m learner.evaluate --policy policies/default.pt --suite standard   # then test it
 
 Each candidate costs one suite evaluation (about 4-5 minutes per candidate for the standard
@@ -31,9 +38,19 @@ from typing import Any
 
 from learner import checkpoint as ckpt
 from learner.evaluate import EvaluationError, ci
-from learner.suite import run_suite, spawn_pool
+from learner.suite import load_suite, run_suite, spawn_pool
 
 RULE = "overall success, then core-group success, then fewer collisions, then the later update"
+#: The release bar of ``--rule bar`` (issue 8's acceptance): every scene outside the stress
+#: group at >= 95 % success and <= 3 % collisions, the stress group at >= 85 % success.
+BAR = {"success": 0.95, "collision": 0.03, "stress_success": 0.85}
+STRESS = "stress"
+RULES = {
+    "success": RULE,
+    "bar": ("meets the bar on every scene (>= 95 % success, <= 3 % collisions; stress group "
+            ">= 85 % success), then the shorter mean extra time over the speed scenes, then "
+            "the success rule"),
+}
 
 
 def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
@@ -93,24 +110,78 @@ def rank_key(result: dict[str, Any]) -> tuple[float, float, float, int]:
             -round(o["collision_rate"], 9), int(result["checkpoint_update"] or 0))
 
 
+def misses(result: dict[str, Any]) -> list[str]:
+    """The scenes (and the stress group) of a candidate's row that miss :data:`BAR`, e.g.
+    ``["corridor: collisions 0.040 > 0.03"]``; empty when it meets the bar."""
+    out = []
+    for label, r in result["scenes"].items():
+        if r["group"] == STRESS:
+            continue
+        if r["success_rate"] < BAR["success"]:
+            out.append(f"{label}: success {r['success_rate']:.3f} < {BAR['success']}")
+        if r["collision_rate"] > BAR["collision"]:
+            out.append(f"{label}: collisions {r['collision_rate']:.3f} > {BAR['collision']}")
+    stress = result["groups"].get(STRESS)
+    if stress is not None and stress["success_rate"] < BAR["stress_success"]:
+        out.append(f"{STRESS}: success {stress['success_rate']:.3f} < {BAR['stress_success']}")
+    return out
+
+
+def speed(result: dict[str, Any], labels: list[str]) -> float:
+    """Mean over ``labels`` of each scene's extra time (s) of its successful robots, as the
+    reports give it; inf where a scene has no success to time."""
+    times = [result["scenes"][x]["extra_time_s"] for x in labels]
+    return float("inf") if any(t is None for t in times) else sum(times) / len(times)
+
+
+def bar_key(result: dict[str, Any], labels: list[str]) -> tuple:
+    """The ``bar`` rule (:data:`RULES`) as a sort key, larger is better."""
+    return (not misses(result), -round(speed(result, labels), 9), *rank_key(result))
+
+
+def speed_scenes(suite: str | Path, labels: list[str] | None = None) -> list[str]:
+    """``labels`` checked against the suite, or by default its circle scenes (any group)."""
+    st = load_suite(suite)
+    known = [s.label for s in st.scenes]
+    if labels is None:
+        labels = [s.label for s in st.scenes if s.generator == "circle"]
+        if not labels:
+            raise EvaluationError(f"suite {st.name!r} has no circle scene to time; name "
+                                  f"--speed-scenes among {known}")
+    unknown = [x for x in labels if x not in known]
+    if unknown or not labels:
+        raise EvaluationError(f"--speed-scenes {labels!r}: suite {st.name!r} has no scene(s) "
+                              f"{unknown}; allowed: labels among {known}")
+    return list(labels)
+
+
 def _score(path: str, suite: str, episodes: int | None, envs: int) -> dict[str, Any]:
-    """One candidate's row: its suite result on the validation split."""
+    """One candidate's row: its suite result on the validation split, every scene's rates."""
     r = run_suite(path, suite, split="validation", episodes=episodes, envs=envs, details=True)
+    scenes = {label: {k: s[k] for k in ("group", "success_rate", "collision_rate",
+                                        "timeout_rate", "extra_time_s")}
+              for label, s in r["scenes"].items()}
     return {"path": path, "update": r["checkpoint_update"], "overall": r["overall"],
-            "groups": r["groups"], "checkpoint_update": r["checkpoint_update"],
-            "seed": r["seed"]}
+            "groups": r["groups"], "scenes": scenes,
+            "checkpoint_update": r["checkpoint_update"], "seed": r["seed"]}
 
 
 def select(paths: list[str | Path], suite: str = "standard", episodes: int | None = 20,
-           envs: int = 8, progress: Any = None, jobs: int = 1) -> dict[str, Any]:
+           envs: int = 8, progress: Any = None, jobs: int = 1, rule: str = "success",
+           speed_labels: list[str] | None = None) -> dict[str, Any]:
     """Score every candidate on ``suite``'s validation split; ``{"pick", "rule", "suite",
-    "split", "candidates": [{"path", "update", "overall", "groups"}, ...]}`` (best first).
-    ``jobs`` > 1 scores that many candidates at once, each in its own (spawned) process with
-    one torch thread; the scores are the same, the evaluation being deterministic."""
+    "split", "candidates": [{"path", "update", "overall", "groups", "scenes"}, ...]}`` (best
+    first by ``rule``, a key of :data:`RULES`; ``bar`` adds each row's ``misses`` and
+    ``speed_s`` and the result's ``speed_scenes``). ``jobs`` > 1 scores that many candidates
+    at once, each in its own (spawned) process with one torch thread; the scores are the
+    same, the evaluation being deterministic."""
     if not paths:
         raise EvaluationError("select needs at least one candidate checkpoint")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise EvaluationError(f"--jobs {jobs!r} is invalid; allowed: an integer >= 1")
+    if rule not in RULES:
+        raise EvaluationError(f"--rule {rule!r} is invalid; allowed: {' | '.join(RULES)}")
+    labels = speed_scenes(suite, speed_labels) if rule == "bar" else None
     args = [(str(p), suite, episodes, envs) for p in paths]
     rows = []
     if jobs == 1 or len(paths) == 1:
@@ -126,11 +197,19 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
                 rows.append(f.result())
                 if progress is not None:
                     progress(i + 1, len(paths))
-    rows.sort(key=rank_key, reverse=True)
+    if labels is None:
+        rows.sort(key=rank_key, reverse=True)
+    else:
+        rows.sort(key=lambda r: bar_key(r, labels), reverse=True)
+        for r in rows:
+            r["misses"], r["speed_s"] = misses(r), speed(r, labels)
     for r in rows:
         r.pop("checkpoint_update")
-    return {"pick": rows[0]["path"], "rule": RULE, "suite": suite, "split": "validation",
-            "episodes": episodes, "candidates": rows}
+    out = {"pick": rows[0]["path"], "rule": RULES[rule], "suite": suite, "split": "validation",
+           "episodes": episodes, "candidates": rows}
+    if labels is not None:
+        out["speed_scenes"] = labels
+    return out
 
 
 def print_select(result: dict[str, Any]) -> None:
@@ -140,18 +219,26 @@ def print_select(result: dict[str, Any]) -> None:
 
     t = Table(title=f"candidates on suite {result['suite']} (validation split, "
                     f"{result['episodes'] or 'suite default'} episodes per scene)")
+    bar = "speed_scenes" in result
+    many = len({Path(r["path"]).parent for r in result["candidates"]}) > 1
     for c in ("", "checkpoint", "update", "success", "success 95 %", "core success",
-              "collision", "timeout"):
-        t.add_column(c, justify="left" if c in ("", "checkpoint") else "right")
+              "collision", "timeout", *(("bar", "speed s") if bar else ())):
+        t.add_column(c, justify="left" if c in ("", "checkpoint", "bar") else "right")
     for i, r in enumerate(result["candidates"]):
         o = r["overall"]
         core = r["groups"].get("core", o)
-        t.add_row("pick" if i == 0 else "", Path(r["path"]).name, str(r["update"]),
+        p = Path(r["path"])
+        name = str(Path(*p.parts[-3:])) if many else p.name  # run/checkpoints/file
+        extra = ("met" if not r["misses"] else "; ".join(r["misses"]),
+                 f"{r['speed_s']:.2f}") if bar else ()
+        t.add_row("pick" if i == 0 else "", name, str(r["update"]),
                   f"{o['success_rate']:.3f}", ci(o, "success_rate"),
                   f"{core['success_rate']:.3f}", f"{o['collision_rate']:.3f}",
-                  f"{o['timeout_rate']:.3f}", style="bold" if i == 0 else None)
-    console = table_console(120)
+                  f"{o['timeout_rate']:.3f}", *extra, style="bold" if i == 0 else None)
+    console = table_console(160 if bar else 120)
     console.print(t)
+    if bar:
+        console.print(f"speed scenes: {', '.join(result['speed_scenes'])}")
     console.print(f"rule: {result['rule']}\npick: {result['pick']}")
 
 
@@ -170,6 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=1,
                    help="candidates scored at once, one process each (default 1; 2 on 2 "
                         "cores halves the time)")
+    p.add_argument("--rule", choices=list(RULES), default="success",
+                   help="success (default): overall, then core success, then fewer "
+                        "collisions; bar: those meeting the release bar on every scene "
+                        "first, the fastest over --speed-scenes among them")
+    p.add_argument("--speed-scenes", metavar="A,B,...",
+                   help="scenes whose mean extra time ranks --rule bar (default: the "
+                        "suite's circle scenes)")
     p.add_argument("--json", help="write every candidate's scores and the pick")
     p.add_argument("--export", metavar="OUT", help="export the pick (python -m "
                    "learner.export), e.g. policies/default.pt")
@@ -185,7 +279,12 @@ def main(argv: list[str] | None = None) -> int:
         missing = [str(c) for c in paths if not c.is_file()]
         if missing:
             raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")
-        result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs)
+        labels = [x.strip() for x in args.speed_scenes.split(",") if x.strip()] \
+            if args.speed_scenes else None
+        if labels is not None and args.rule != "bar":
+            raise EvaluationError("--speed-scenes ranks only --rule bar; add --rule bar")
+        result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs,
+                        rule=args.rule, speed_labels=labels)
     except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -9,7 +9,16 @@ import pytest
 
 from learner.evaluate import EvaluationError, load_policy
 from learner.main import main as train
-from learner.select import candidates, main, rank_key, select, still_running
+from learner.select import (
+    bar_key,
+    candidates,
+    main,
+    misses,
+    rank_key,
+    select,
+    speed_scenes,
+    still_running,
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +55,51 @@ def test_rank_is_overall_then_core_then_fewer_collisions_then_later():
         [5, 4, 3, 2, 1]
 
 
+def scened(update, success, core, collision, **scenes):
+    """A row with per-scene (success, collisions, extra time) and a stress group."""
+    row = fake(update, success, core, collision)
+    row["scenes"] = {k: {"group": "stress" if k == "big" else "core", "success_rate": v[0],
+                         "collision_rate": v[1], "extra_time_s": v[2]}
+                     for k, v in scenes.items()}
+    row["groups"]["stress"] = {"success_rate": scenes["big"][0]} if "big" in scenes else None
+    if row["groups"]["stress"] is None:
+        del row["groups"]["stress"]
+    return row
+
+
+def test_bar_rule_puts_candidates_meeting_the_bar_first_then_the_faster():
+    ok = dict(door=(0.95, 0.03, 1.0), big=(0.85, 0.15, 9.0))
+    rows = [
+        scened(1, 0.99, 0.99, 0.0, door=(0.94, 0.0, 0.5), big=(1.0, 0.0, 0.5)),  # door < 95 %
+        scened(2, 0.90, 0.90, 0.1, **{**ok, "door": (0.95, 0.03, 2.0)}),
+        scened(3, 0.90, 0.90, 0.1, **ok),                       # meets it, faster than 2
+        scened(4, 0.99, 0.99, 0.0, door=(1.0, 0.04, 0.1), big=(1.0, 0.0, 0.1)),  # 4 % coll.
+        scened(5, 0.99, 0.99, 0.0, door=(1.0, 0.0, 0.1), big=(0.84, 0.0, 0.1)),  # stress
+        scened(6, 0.99, 0.99, 0.0, door=(1.0, 0.0, None), big=(1.0, 0.0, 0.1)),  # untimed
+    ]
+    assert misses(rows[2]) == []
+    assert misses(rows[0]) == ["door: success 0.940 < 0.95"]
+    assert misses(rows[3]) == ["door: collisions 0.040 > 0.03"]
+    assert misses(rows[4]) == ["stress: success 0.840 < 0.85"]
+    order = sorted(rows, key=lambda r: bar_key(r, ["door"]), reverse=True)
+    assert [r["checkpoint_update"] for r in order][:3] == [3, 2, 6]  # 6: inf extra time
+    assert [r["checkpoint_update"] for r in order][3:] == [5, 4, 1]  # missed: success rule
+    # the speed scenes can be any: timed on the stress scene, 2 and 3 tie, the later wins
+    assert [r["checkpoint_update"] for r in sorted(rows[1:3], key=lambda r: bar_key(r, ["big"]),
+                                                   reverse=True)] == [3, 2]
+
+
+def test_speed_scenes_default_to_the_suites_circles_and_refuse_unknown_labels():
+    assert speed_scenes("standard") == ["circle6", "circle10", "circle16", "circle20"]
+    assert speed_scenes("tiny", ["swap"]) == ["swap"]
+    with pytest.raises(EvaluationError, match="no circle scene"):
+        speed_scenes("tiny")
+    with pytest.raises(EvaluationError, match=r"no scene\(s\) \['circle9'\].*allowed"):
+        speed_scenes("standard", ["circle6", "circle9"])
+    with pytest.raises(EvaluationError, match="--rule 'fastest'"):
+        select(["x.pt"], "tiny", rule="fastest")
+
+
 def test_select_scores_on_validation_seeds_and_picks_by_the_rule(run):
     paths = candidates(run, last=2)
     r = select(paths, "tiny", episodes=1, envs=1)
@@ -54,6 +108,16 @@ def test_select_scores_on_validation_seeds_and_picks_by_the_rule(run):
     keys = [rank_key({**c, "checkpoint_update": c["update"]}) for c in r["candidates"]]
     assert keys == sorted(keys, reverse=True)
     assert all(c["seed"] == 1 for c in r["candidates"])  # tiny's validation_seed, not test
+    assert all(set(c["scenes"]) == {"square", "swap"} for c in r["candidates"])
+    b = select(paths, "tiny", episodes=1, envs=1, rule="bar", speed_labels=["square"])
+    assert b["speed_scenes"] == ["square"] and "bar" in b["rule"]
+    for c in b["candidates"]:  # the same scores, with the bar's verdict and the speed
+        same = next(x for x in r["candidates"] if x["path"] == c["path"])
+        assert c["scenes"] == same["scenes"] and c["misses"] == misses(c)
+        assert c["speed_s"] == (c["scenes"]["square"]["extra_time_s"] or float("inf"))
+    keys = [bar_key({**c, "checkpoint_update": c["update"]}, ["square"])
+            for c in b["candidates"]]
+    assert keys == sorted(keys, reverse=True) and b["pick"] == b["candidates"][0]["path"]
 
 
 def test_jobs_score_candidates_in_parallel_processes_alike(run):
@@ -85,6 +149,17 @@ def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_pat
     assert "nope.pt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([str(run), "--candidates", str(pol)])
+    assert main([str(run), "--suite", "tiny", "--speed-scenes", "square"]) == 2
+    assert "add --rule bar" in capsys.readouterr().err
+    assert main([str(run), "--suite", "tiny", "--rule", "bar"]) == 2
+    assert "no circle scene" in capsys.readouterr().err
+    assert main(["--candidates", str(pol), str(run / "checkpoints" / "ckpt_000002.pt"),
+                 "--suite", "tiny", "--episodes", "1", "--envs", "1", "--rule", "bar",
+                 "--speed-scenes", "square,swap", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "speed scenes: square, swap" in text and "checkpoints/ckpt_000002.pt" in text
+    r = json.loads(out.read_text())
+    assert r["speed_scenes"] == ["square", "swap"] and len(r["candidates"]) == 2
 
 
 def test_a_run_still_training_is_named_before_its_last_updates_are_missed(run, tmp_path, capsys):
