@@ -41,8 +41,9 @@ from learner.evaluate import EvaluationError, ci
 from learner.suite import load_suite, run_suite, spawn_pool
 
 RULE = "overall success, then core-group success, then fewer collisions, then the later update"
-#: The release bar of ``--rule bar`` (issue 8's acceptance): every scene outside the stress
-#: group at >= 95 % success and <= 3 % collisions, the stress group at >= 85 % success.
+#: The release bar of ``--rule bar``, the suite's part of issue 8's acceptance: every scene
+#: outside the stress group at >= 95 % success and <= 3 % collisions, the stress group at
+#: >= 85 % success (the jittered square's 98 % / 1 % is another evaluation, not a suite scene).
 BAR = {"success": 0.95, "collision": 0.03, "stress_success": 0.85}
 STRESS = "stress"
 RULES = {
@@ -127,31 +128,34 @@ def misses(result: dict[str, Any]) -> list[str]:
     return out
 
 
-def speed(result: dict[str, Any], labels: list[str]) -> float:
-    """Mean over ``labels`` of each scene's extra time (s) of its successful robots, as the
-    reports give it; inf where a scene has no success to time."""
+def speed(result: dict[str, Any], labels: list[str]) -> float | None:
+    """Unweighted mean over ``labels`` of each scene's extra time (s) of its successful
+    robots, as the reports give it; None where a scene has no success to time."""
     times = [result["scenes"][x]["extra_time_s"] for x in labels]
-    return float("inf") if any(t is None for t in times) else sum(times) / len(times)
+    return None if any(t is None for t in times) else sum(times) / len(times)
 
 
 def bar_key(result: dict[str, Any], labels: list[str]) -> tuple:
-    """The ``bar`` rule (:data:`RULES`) as a sort key, larger is better."""
-    return (not misses(result), -round(speed(result, labels), 9), *rank_key(result))
+    """The ``bar`` rule (:data:`RULES`) as a sort key, larger is better: speed ranks only
+    the candidates that meet the bar (an untimed one last among them); the others fall back
+    to the success rule."""
+    met = not misses(result)
+    t = speed(result, labels) if met else None
+    return (met, t is not None, -round(t, 9) if t is not None else 0.0, *rank_key(result))
 
 
 def speed_scenes(suite: str | Path, labels: list[str] | None = None) -> list[str]:
     """``labels`` checked against the suite, or by default its circle scenes (any group)."""
     st = load_suite(suite)
-    known = [s.label for s in st.scenes]
+    known = ", ".join(s.label for s in st.scenes)
     if labels is None:
         labels = [s.label for s in st.scenes if s.generator == "circle"]
         if not labels:
             raise EvaluationError(f"suite {st.name!r} has no circle scene to time; name "
-                                  f"--speed-scenes among {known}")
-    unknown = [x for x in labels if x not in known]
-    if unknown or not labels:
-        raise EvaluationError(f"--speed-scenes {labels!r}: suite {st.name!r} has no scene(s) "
-                              f"{unknown}; allowed: labels among {known}")
+                                  f"--speed-scenes among its scenes: {known}")
+    if not labels:
+        raise EvaluationError(f"--speed-scenes names no scene; allowed: labels among {known}")
+    st.check_labels(labels, "--speed-scenes: ")
     return list(labels)
 
 
@@ -230,7 +234,7 @@ def print_select(result: dict[str, Any]) -> None:
         p = Path(r["path"])
         name = str(Path(*p.parts[-3:])) if many else p.name  # run/checkpoints/file
         extra = ("met" if not r["misses"] else "; ".join(r["misses"]),
-                 f"{r['speed_s']:.2f}") if bar else ()
+                 "-" if r["speed_s"] is None else f"{r['speed_s']:.2f}") if bar else ()
         t.add_row("pick" if i == 0 else "", name, str(r["update"]),
                   f"{o['success_rate']:.3f}", ci(o, "success_rate"),
                   f"{core['success_rate']:.3f}", f"{o['collision_rate']:.3f}",
@@ -270,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if (args.run_dir is None) == (args.candidates is None):
         p.error("give a run directory or --candidates, not both")
+    if args.speed_scenes is not None and args.rule != "bar":
+        p.error("--speed-scenes ranks only --rule bar; add --rule bar")
     try:
         paths = [Path(c) for c in args.candidates] if args.candidates else \
             candidates(args.run_dir, args.last)
@@ -280,9 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         if missing:
             raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")
         labels = [x.strip() for x in args.speed_scenes.split(",") if x.strip()] \
-            if args.speed_scenes else None
-        if labels is not None and args.rule != "bar":
-            raise EvaluationError("--speed-scenes ranks only --rule bar; add --rule bar")
+            if args.speed_scenes is not None else None
         result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs,
                         rule=args.rule, speed_labels=labels)
     except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
@@ -290,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print_select(result)
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        Path(args.json).write_text(json.dumps(result, indent=1, allow_nan=False))
     if args.export:
         from learner.export import export
 

@@ -108,6 +108,15 @@ class Suite:
     def groups(self) -> list[str]:
         return list(dict.fromkeys(s.group for s in self.scenes))
 
+    def check_labels(self, labels: list[str], what: str = "") -> None:
+        """Raise :class:`~learner.evaluate.EvaluationError` naming the labels the suite lacks
+        and its scenes; ``what`` prefixes the message (e.g. the flag that named them)."""
+        known = [s.label for s in self.scenes]
+        unknown = [x for x in labels if x not in known]
+        if unknown:
+            raise EvaluationError(f"{what}suite {self.name!r} has no scene(s) {unknown}; its "
+                                  f"scenes: {', '.join(known)}")
+
 
 # --------------------------------------------------------------------------- loading
 
@@ -272,11 +281,7 @@ def run_suite(policy: Any, suite: str | Path | Suite, *, split: str = "test",
         split = "custom"
     chosen = list(st.scenes)
     if scenes is not None:
-        labels = [s.label for s in st.scenes]
-        unknown = [x for x in scenes if x not in labels]
-        if unknown:
-            raise EvaluationError(f"suite {st.name!r} has no scene(s) {unknown}; its scenes: "
-                                  f"{', '.join(labels)}")
+        st.check_labels(scenes)
         chosen = [s for s in st.scenes if s.label in scenes]
     for flag, v in (("--episodes", episodes), ("--max-steps", max_steps)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer)

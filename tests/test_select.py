@@ -76,6 +76,7 @@ def test_bar_rule_puts_candidates_meeting_the_bar_first_then_the_faster():
         scened(4, 0.99, 0.99, 0.0, door=(1.0, 0.04, 0.1), big=(1.0, 0.0, 0.1)),  # 4 % coll.
         scened(5, 0.99, 0.99, 0.0, door=(1.0, 0.0, 0.1), big=(0.84, 0.0, 0.1)),  # stress
         scened(6, 0.99, 0.99, 0.0, door=(1.0, 0.0, None), big=(1.0, 0.0, 0.1)),  # untimed
+        scened(7, 0.50, 0.50, 0.5, door=(0.5, 0.5, 0.01), big=(0.5, 0.5, 0.01)),  # fast, bad
     ]
     assert misses(rows[2]) == []
     assert misses(rows[0]) == ["door: success 0.940 < 0.95"]
@@ -83,7 +84,8 @@ def test_bar_rule_puts_candidates_meeting_the_bar_first_then_the_faster():
     assert misses(rows[4]) == ["stress: success 0.840 < 0.85"]
     order = sorted(rows, key=lambda r: bar_key(r, ["door"]), reverse=True)
     assert [r["checkpoint_update"] for r in order][:3] == [3, 2, 6]  # 6: inf extra time
-    assert [r["checkpoint_update"] for r in order][3:] == [5, 4, 1]  # missed: success rule
+    # missed the bar: the success rule, not speed (7 is the fastest, and the worst)
+    assert [r["checkpoint_update"] for r in order][3:] == [5, 4, 1, 7]
     # the speed scenes can be any: timed on the stress scene, 2 and 3 tie, the later wins
     assert [r["checkpoint_update"] for r in sorted(rows[1:3], key=lambda r: bar_key(r, ["big"]),
                                                    reverse=True)] == [3, 2]
@@ -94,8 +96,10 @@ def test_speed_scenes_default_to_the_suites_circles_and_refuse_unknown_labels():
     assert speed_scenes("tiny", ["swap"]) == ["swap"]
     with pytest.raises(EvaluationError, match="no circle scene"):
         speed_scenes("tiny")
-    with pytest.raises(EvaluationError, match=r"no scene\(s\) \['circle9'\].*allowed"):
+    with pytest.raises(EvaluationError, match=r"no scene\(s\) \['circle9'\].*its scenes"):
         speed_scenes("standard", ["circle6", "circle9"])
+    with pytest.raises(EvaluationError, match="names no scene; allowed: labels among square"):
+        speed_scenes("standard", [])
     with pytest.raises(EvaluationError, match="--rule 'fastest'"):
         select(["x.pt"], "tiny", rule="fastest")
 
@@ -114,7 +118,7 @@ def test_select_scores_on_validation_seeds_and_picks_by_the_rule(run):
     for c in b["candidates"]:  # the same scores, with the bar's verdict and the speed
         same = next(x for x in r["candidates"] if x["path"] == c["path"])
         assert c["scenes"] == same["scenes"] and c["misses"] == misses(c)
-        assert c["speed_s"] == (c["scenes"]["square"]["extra_time_s"] or float("inf"))
+        assert c["speed_s"] == c["scenes"]["square"]["extra_time_s"]  # None if untimed
     keys = [bar_key({**c, "checkpoint_update": c["update"]}, ["square"])
             for c in b["candidates"]]
     assert keys == sorted(keys, reverse=True) and b["pick"] == b["candidates"][0]["path"]
@@ -149,8 +153,12 @@ def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_pat
     assert "nope.pt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([str(run), "--candidates", str(pol)])
-    assert main([str(run), "--suite", "tiny", "--speed-scenes", "square"]) == 2
-    assert "add --rule bar" in capsys.readouterr().err
+    for bad in ("square", ""):
+        with pytest.raises(SystemExit):
+            main([str(run), "--suite", "tiny", "--speed-scenes", bad])
+        assert "add --rule bar" in capsys.readouterr().err
+    assert main([str(run), "--suite", "tiny", "--rule", "bar", "--speed-scenes", ","]) == 2
+    assert "names no scene" in capsys.readouterr().err
     assert main([str(run), "--suite", "tiny", "--rule", "bar"]) == 2
     assert "no circle scene" in capsys.readouterr().err
     assert main(["--candidates", str(pol), str(run / "checkpoints" / "ckpt_000002.pt"),
