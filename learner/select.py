@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -287,8 +288,14 @@ def main(argv: list[str] | None = None) -> int:
             raise EvaluationError(f"--candidates: no such file(s): {', '.join(missing)}")
         labels = [x.strip() for x in args.speed_scenes.split(",") if x.strip()] \
             if args.speed_scenes is not None else None
+        t0 = time.monotonic()
+
+        def progress(done: int, total: int) -> None:  # minutes per candidate: say where it is
+            print(f"[select] {done}/{total} candidates scored ({time.monotonic() - t0:.0f} s)",
+                  file=sys.stderr, flush=True)
+
         result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs,
-                        rule=args.rule, speed_labels=labels)
+                        rule=args.rule, speed_labels=labels, progress=progress)
     except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

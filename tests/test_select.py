@@ -143,8 +143,9 @@ def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_pat
     out, pol = tmp_path / "sel.json", tmp_path / "pick.pt"
     assert main([str(run), "--last", "1", "--suite", "tiny", "--episodes", "1", "--envs", "1",
                  "--json", str(out), "--export", str(pol)]) == 0
-    text = capsys.readouterr().out
-    assert "pick" in text and "rule" in text
+    cap = capsys.readouterr()
+    assert "pick" in cap.out and "rule" in cap.out
+    assert "[select] 2/2 candidates scored" in cap.err  # best.pt and the last: progress
     r = json.loads(out.read_text())
     assert load_policy(pol).update == r["candidates"][0]["update"]
     assert main([str(tmp_path), "--suite", "tiny"]) == 2
