@@ -49,9 +49,10 @@ BAR = {"success": 0.95, "collision": 0.03, "stress_success": 0.85}
 STRESS = "stress"
 RULES = {
     "success": RULE,
-    "bar": ("meets the bar on every scene (>= 95 % success, <= 3 % collisions; stress group "
-            ">= 85 % success), then the shorter mean extra time over the speed scenes, then "
-            "the success rule"),
+    "bar": (f"meets the bar on every scene (>= {100 * BAR['success']:.0f} % success, <= "
+            f"{100 * BAR['collision']:.0f} % collisions; stress group >= "
+            f"{100 * BAR['stress_success']:.0f} % success), then the shorter mean extra time "
+            "over the speed scenes, then the success rule"),
 }
 
 
