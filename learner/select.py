@@ -16,7 +16,13 @@ pick is made:
   >= 85 % success in it), among them the shorter mean extra time over ``--speed-scenes``
   (default: the suite's circle scenes), then the success rule. Several training draws of
   one recipe each meet the bar or not by a few episodes; this picks the fastest of those that
-  do, on validation seeds.
+  do, on validation seeds;
+- or (``--rule bar --speed-max S``) among the candidates that meet the bar, those whose speed
+  is at most ``S`` seconds rank first by the success rule: the safest one fast enough, not the
+  fastest. The fastest of several candidates at the bar is also the one nearest its edge
+  (``docs/results.md``, sessions 16-17: two such picks met the bar on validation and missed it
+  on the test split, at the door and on circle16); ``S`` is a speed target, e.g. a baseline's
+  on the same seeds less a margin.
 
     python -m learner.select runs/default --last 3 --episodes 20
     python -m learner.select runs/default --export policies/default.pt --json select.json
@@ -54,6 +60,9 @@ RULES = {
             f"{100 * BAR['stress_success']:.0f} % success), then the shorter mean extra time "
             "over the speed scenes, then the success rule"),
 }
+SPEED_MAX_RULE = ("meets the bar on every scene and a mean extra time over the speed scenes of "
+                  "at most {s:g} s, ranked by the success rule; then the others that meet the "
+                  "bar, the shorter mean extra time first; then the success rule")
 
 
 def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
@@ -137,13 +146,16 @@ def speed(result: dict[str, Any], labels: list[str]) -> float | None:
     return None if any(t is None for t in times) else sum(times) / len(times)
 
 
-def bar_key(result: dict[str, Any], labels: list[str]) -> tuple:
+def bar_key(result: dict[str, Any], labels: list[str], speed_max: float | None = None) -> tuple:
     """The ``bar`` rule (:data:`RULES`) as a sort key, larger is better: speed ranks only
     the candidates that meet the bar (an untimed one last among them); the others fall back
-    to the success rule."""
+    to the success rule. With ``speed_max`` (:data:`SPEED_MAX_RULE`), the candidates that meet
+    the bar at or under it come first, ranked by the success rule."""
     met = not misses(result)
     t = speed(result, labels) if met else None
-    return (met, t is not None, -round(t, 9) if t is not None else 0.0, *rank_key(result))
+    fast = speed_max is not None and t is not None and t <= speed_max
+    return (met, fast, *(rank_key(result) if fast else ()),
+            t is not None, -round(t, 9) if t is not None else 0.0, *rank_key(result))
 
 
 def speed_scenes(suite: str | Path, labels: list[str] | None = None) -> list[str]:
@@ -174,19 +186,27 @@ def _score(path: str, suite: str, episodes: int | None, envs: int) -> dict[str, 
 
 def select(paths: list[str | Path], suite: str = "standard", episodes: int | None = 20,
            envs: int = 8, progress: Any = None, jobs: int = 1, rule: str = "success",
-           speed_labels: list[str] | None = None) -> dict[str, Any]:
+           speed_labels: list[str] | None = None,
+           speed_max: float | None = None) -> dict[str, Any]:
     """Score every candidate on ``suite``'s validation split; ``{"pick", "rule", "suite",
     "split", "candidates": [{"path", "update", "overall", "groups", "scenes"}, ...]}`` (best
     first by ``rule``, a key of :data:`RULES`; ``bar`` adds each row's ``misses`` and
-    ``speed_s`` and the result's ``speed_scenes``). ``jobs`` > 1 scores that many candidates
-    at once, each in its own (spawned) process with one torch thread; the scores are the
-    same, the evaluation being deterministic."""
+    ``speed_s`` and the result's ``speed_scenes``; ``speed_max``, seconds, only with
+    ``bar``: :data:`SPEED_MAX_RULE`, and the result's ``speed_max``). ``jobs`` > 1 scores
+    that many candidates at once, each in its own (spawned) process with one torch thread;
+    the scores are the same, the evaluation being deterministic."""
     if not paths:
         raise EvaluationError("select needs at least one candidate checkpoint")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise EvaluationError(f"--jobs {jobs!r} is invalid; allowed: an integer >= 1")
     if rule not in RULES:
         raise EvaluationError(f"--rule {rule!r} is invalid; allowed: {' | '.join(RULES)}")
+    if speed_max is not None:
+        if rule != "bar":
+            raise EvaluationError("--speed-max is a target of --rule bar; add --rule bar")
+        if isinstance(speed_max, bool) or not isinstance(speed_max, int | float) \
+                or not 0 < speed_max < 1e6:
+            raise EvaluationError(f"--speed-max {speed_max!r} is invalid; allowed: seconds > 0")
     labels = speed_scenes(suite, speed_labels) if rule == "bar" else None
     args = [(str(p), suite, episodes, envs) for p in paths]
     rows = []
@@ -206,15 +226,18 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
     if labels is None:
         rows.sort(key=rank_key, reverse=True)
     else:
-        rows.sort(key=lambda r: bar_key(r, labels), reverse=True)
+        rows.sort(key=lambda r: bar_key(r, labels, speed_max), reverse=True)
         for r in rows:
             r["misses"], r["speed_s"] = misses(r), speed(r, labels)
     for r in rows:
         r.pop("checkpoint_update")
-    out = {"pick": rows[0]["path"], "rule": RULES[rule], "suite": suite, "split": "validation",
+    text = RULES[rule] if speed_max is None else SPEED_MAX_RULE.format(s=speed_max)
+    out = {"pick": rows[0]["path"], "rule": text, "suite": suite, "split": "validation",
            "episodes": episodes, "candidates": rows}
     if labels is not None:
         out["speed_scenes"] = labels
+    if speed_max is not None:
+        out["speed_max"] = speed_max
     return out
 
 
@@ -244,7 +267,9 @@ def print_select(result: dict[str, Any]) -> None:
     console = table_console(160 if bar else 120)
     console.print(t)
     if bar:
-        console.print(f"speed scenes: {', '.join(result['speed_scenes'])}")
+        console.print(f"speed scenes: {', '.join(result['speed_scenes'])}"
+                      + (f"; speed target <= {result['speed_max']:g} s"
+                         if "speed_max" in result else ""))
     console.print(f"rule: {result['rule']}\npick: {result['pick']}")
 
 
@@ -270,6 +295,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed-scenes", metavar="A,B,...",
                    help="scenes whose mean extra time ranks --rule bar (default: the "
                         "suite's circle scenes)")
+    p.add_argument("--speed-max", type=float, metavar="S",
+                   help="with --rule bar: among those meeting the bar, the ones at or under "
+                        "S seconds of extra time over the speed scenes rank first, by the "
+                        "success rule (the safest fast enough, not the fastest)")
     p.add_argument("--json", help="write every candidate's scores and the pick")
     p.add_argument("--export", metavar="OUT", help="export the pick (python -m "
                    "learner.export), e.g. policies/default.pt")
@@ -278,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("give a run directory or --candidates, not both")
     if args.speed_scenes is not None and args.rule != "bar":
         p.error("--speed-scenes ranks only --rule bar; add --rule bar")
+    if args.speed_max is not None and args.rule != "bar":
+        p.error("--speed-max is a target of --rule bar; add --rule bar")
     try:
         paths = [Path(c) for c in args.candidates] if args.candidates else \
             candidates(args.run_dir, args.last)
@@ -296,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr, flush=True)
 
         result = select(paths, args.suite, args.episodes or None, args.envs, jobs=args.jobs,
-                        rule=args.rule, speed_labels=labels, progress=progress)
+                        rule=args.rule, speed_labels=labels, speed_max=args.speed_max,
+                        progress=progress)
     except (EvaluationError, ckpt.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

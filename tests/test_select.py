@@ -91,6 +91,28 @@ def test_bar_rule_puts_candidates_meeting_the_bar_first_then_the_faster():
                                                    reverse=True)] == [3, 2]
 
 
+def test_a_speed_target_picks_the_safest_fast_enough_candidate_not_the_fastest():
+    ok = dict(big=(0.9, 0.1, 3.0))
+    rows = [
+        scened(1, 0.99, 0.99, 0.00, door=(1.00, 0.00, 2.0), **ok),  # safest, but too slow
+        scened(2, 0.97, 0.97, 0.02, door=(0.96, 0.03, 1.0), **ok),  # the fastest, at the edge
+        scened(3, 0.98, 0.98, 0.01, door=(0.98, 0.01, 1.4), **ok),  # fast enough, safer
+        scened(4, 0.98, 0.98, 0.01, door=(0.98, 0.01, 1.5), **ok),  # at the target, the later
+        scened(5, 0.99, 0.99, 0.00, door=(0.94, 0.00, 0.5), **ok),  # misses the bar
+    ]
+    def order(speed_max):
+        return [r["checkpoint_update"] for r in sorted(
+            rows, key=lambda r: bar_key(r, ["door"], speed_max), reverse=True)]
+    assert order(None) == [2, 3, 4, 1, 5]      # the fastest first
+    assert order(1.5) == [4, 3, 2, 1, 5]       # 3 and 4 tie on success: the later update
+    assert order(1.45) == [3, 2, 4, 1, 5]      # under the target by success, then by speed
+    assert order(0.9) == [2, 3, 4, 1, 5]       # none fast enough: the bar rule's order
+    with pytest.raises(EvaluationError, match="--speed-max 0 is invalid"):
+        select(["x.pt"], "standard", rule="bar", speed_max=0)
+    with pytest.raises(EvaluationError, match="add --rule bar"):
+        select(["x.pt"], "standard", speed_max=2.0)
+
+
 def test_speed_scenes_default_to_the_suites_circles_and_refuse_unknown_labels():
     assert speed_scenes("standard") == ["circle6", "circle10", "circle16", "circle20"]
     assert speed_scenes("tiny", ["swap"]) == ["swap"]
@@ -169,6 +191,15 @@ def test_cli_writes_json_and_exports_the_pick_and_refuses_bad_input(run, tmp_pat
     assert "speed scenes: square, swap" in text and "checkpoints/ckpt_000002.pt" in text
     r = json.loads(out.read_text())
     assert r["speed_scenes"] == ["square", "swap"] and len(r["candidates"]) == 2
+    with pytest.raises(SystemExit):
+        main([str(run), "--suite", "tiny", "--speed-max", "2"])
+    assert "add --rule bar" in capsys.readouterr().err
+    assert main(["--candidates", str(pol), "--suite", "tiny", "--episodes", "1", "--envs", "1",
+                 "--rule", "bar", "--speed-scenes", "square", "--speed-max", "50",
+                 "--json", str(out)]) == 0
+    assert "speed target <= 50 s" in capsys.readouterr().out
+    r = json.loads(out.read_text())
+    assert r["speed_max"] == 50 and "at most 50 s" in r["rule"]
 
 
 def test_a_run_still_training_is_named_before_its_last_updates_are_missed(run, tmp_path, capsys):
