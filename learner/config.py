@@ -363,11 +363,15 @@ def default() -> TrainConfig:
       bottleneck 94.5 % -> 100 %), and near misses to other robots measured in time to
       collision (``proximity_ttc_s = 1.5``, radius 0.2 m instead of 0.6 m), which charges
       closing in rather than passing close in a common flow (release 9: extra time over the
-      straight line 2.95 s -> 2.09 s on the standard suite, ORCA 2.07). From 6.5M to the
-      end (7M, ~2.7 h on 2 cores: the rig costs ~1.3x per agent-step) the ``brisk`` stage:
+      straight line 2.95 s -> 2.09 s on the standard suite, ORCA 2.07). From 6.5M to 7M
+      (the rig costs ~1.3x per agent-step) the ``brisk`` stage:
       the same with a price on time, ``step_reward = -0.03`` per step before the goal
       (Habitat's slack reward; release 10: circles level with ORCA, 2.36 s against 2.35,
-      where release 9 was 2.44).
+      where release 9 was 2.44). From 7M to the end (7.3M, ~2.8 h) the ``patient`` stage:
+      the same reward with bottlenecks weighted 8 of 20, half of them with the door anywhere
+      along the wall (``generalist_doors_wide.toml``), because the fastest draws of ``brisk``
+      left a robot pressed against a wall its goal lay behind (release 11: circles 2.20 s
+      against ORCA's 2.35; the bottleneck 97 %, 3 timeouts in 200 robot-episodes).
     - a rig of two 100-degree depth cameras turned +-50 degrees, 80 x 40 px each, side by
       side in one 160 x 40 image (``DEFAULT_CAMERA``; release 6 had one 120-degree camera at
       120 x 40, the paper 60 degrees at 80 x 64, kept by ``paper``): release 6's circle
@@ -398,7 +402,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7, progress_distance="route"),
                        camera={**DEFAULT_CAMERA, **DEFAULT_SENSOR}),
-        run=RunConfig(total_steps=7_000_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=7_300_000, eval_every=40, eval_episodes=4),
     )
 
 

@@ -51,7 +51,13 @@ def test_default_preset_differs_where_documented():
     assert isinstance(cur, envsim.Curriculum)
     assert [s.source.name for s in cur.stages] == ["starter", "generalist", "generalist_crowds",
                                                    "generalist_crowds", "generalist_doors",
-                                                   "generalist_doors"]
+                                                   "generalist_doors", "generalist_doors_wide"]
+    # the last stage's bottlenecks: twice the weight, half with the door anywhere on the wall
+    wide = {e.label: e for e in cur.stages[-1].source.entries}
+    assert wide["bottleneck_wide"].params["door_offset_m"] == (-3.5, 3.5)
+    doors = sum(e.weight for e in cur.stages[-1].source.entries if e.generator == "bottleneck")
+    assert doors == 2 * sum(e.weight for e in cur.stages[-2].source.entries
+                            if e.generator == "bottleneck")
     assert env_cfg.camera.noise_scale > 0 and env_cfg.camera.dropout > 0
     paper_cfg, _ = C.build_env(C.paper().env)
     assert paper_cfg.camera.noise_scale == 0 and paper_cfg.camera.dropout == 0

@@ -163,7 +163,7 @@ def test_a_stage_overrides_the_reward_while_it_lasts(tmp_path):
 def test_the_default_curricula_end_in_ever_more_careful_stages(name):
     cur = envsim.build_source(name)
     labels = ["starter", "generalist", "careful", "cautious"]
-    assert [st.label for st in cur.stages] == labels + (["doors", "brisk"]
+    assert [st.label for st in cur.stages] == labels + (["doors", "brisk", "patient"]
                                                         if name == "curriculum_rig" else [])
     base = envsim.RewardConfig()
     careful, cautious = (st.reward_config(base) for st in cur.stages[2:4])

@@ -357,7 +357,7 @@ def test_checkpoint_of_a_mix_run_evaluates_on_its_mix_and_on_a_suite(tmp_path, t
     r = evaluate(str(run.path), None, 2, max_steps=4, seed=5)
     check_report(r)
     # a curriculum run is scored on its last stage's mix
-    assert r["scenario"] == source.stages[-1].source.name == "generalist_doors"
+    assert r["scenario"] == source.stages[-1].source.name == "generalist_doors_wide"
     assert r["source"] == "mix"
     s = run_suite(str(run.path), two, episodes=1, max_steps=3)
     assert s["policy_kind"] == "network" and s["checkpoint_update"] == 0
