@@ -364,11 +364,11 @@ def default() -> TrainConfig:
       collision (``proximity_ttc_s = 1.5``, radius 0.2 m instead of 0.6 m), which charges
       closing in rather than passing close in a common flow (release 9: extra time over the
       straight line 2.95 s -> 2.09 s on the standard suite, ORCA 2.07). From 6.5M to 7M
-      (the rig costs ~1.3x per agent-step) the ``brisk`` stage:
-      the same with a price on time, ``step_reward = -0.03`` per step before the goal
-      (Habitat's slack reward; release 10: circles level with ORCA, 2.36 s against 2.35,
-      where release 9 was 2.44). From 7M to the end (7.3M, ~2.8 h) the ``patient`` stage:
-      the same reward with bottlenecks weighted 8 of 20, half of them with the door anywhere
+      the ``brisk`` stage: the same with a price on time, ``step_reward = -0.03`` per step
+      before the goal (Habitat's slack reward; release 10: circles level with ORCA, 2.36 s
+      against 2.35, where release 9 was 2.44). From 7M to the end (7.3M; 2.84 h on 2 cores,
+      the rig costing ~1.3x per agent-step) the ``patient`` stage: the same reward with
+      bottlenecks weighted 8 of 20, half of them with the door anywhere
       along the wall (``generalist_doors_wide.toml``), because the fastest draws of ``brisk``
       left a robot pressed against a wall its goal lay behind (release 11: circles 2.20 s
       against ORCA's 2.35; the bottleneck 97 %, 3 timeouts in 200 robot-episodes).

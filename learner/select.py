@@ -22,7 +22,8 @@ pick is made:
   fastest. The fastest of several candidates at the bar is also the one nearest its edge
   (``docs/results.md``, sessions 16-17: two such picks met the bar on validation and missed it
   on the test split, at the door and on circle16); ``S`` is a speed target, e.g. a baseline's
-  on the same seeds less a margin.
+  on the same seeds less a margin. "Safest" is the success rule's overall success, not the
+  distance of the weakest scene from the bar.
 
     python -m learner.select runs/default --last 3 --episodes 20
     python -m learner.select runs/default --export policies/default.pt --json select.json
@@ -153,7 +154,7 @@ def bar_key(result: dict[str, Any], labels: list[str], speed_max: float | None =
     the bar at or under it come first, ranked by the success rule."""
     met = not misses(result)
     t = speed(result, labels) if met else None
-    fast = speed_max is not None and t is not None and t <= speed_max
+    fast = speed_max is not None and t is not None and round(t, 9) <= speed_max
     return (met, fast, *(rank_key(result) if fast else ()),
             t is not None, -round(t, 9) if t is not None else 0.0, *rank_key(result))
 
@@ -206,7 +207,8 @@ def select(paths: list[str | Path], suite: str = "standard", episodes: int | Non
             raise EvaluationError("--speed-max is a target of --rule bar; add --rule bar")
         if isinstance(speed_max, bool) or not isinstance(speed_max, int | float) \
                 or not 0 < speed_max < 1e6:
-            raise EvaluationError(f"--speed-max {speed_max!r} is invalid; allowed: seconds > 0")
+            raise EvaluationError(f"--speed-max {speed_max!r} is invalid; allowed: seconds, "
+                                  "0 < S < 1e6")
     labels = speed_scenes(suite, speed_labels) if rule == "bar" else None
     args = [(str(p), suite, episodes, envs) for p in paths]
     rows = []

@@ -25,4 +25,18 @@ def test_experiment_file_loads(path):
     assert isinstance(src, Curriculum | SceneMix)
     if isinstance(src, Curriculum):
         ends = [st.until_agent_steps for st in src.stages if st.until_agent_steps is not None]
-        assert ends == sorted(ends), f"{path.name}: stages out of order"
+        assert all(a < b for a, b in zip(ends, ends[1:], strict=False)), \
+            f"{path.name}: stages out of order or empty"
+
+
+def stages(src):
+    return [(st.until_agent_steps, st.reward, st.source) for st in src.stages]
+
+
+def test_release_11s_record_has_the_presets_stages():
+    """The run of release 11 named docs/experiments/curriculum_patient.toml; results.md says its
+    stages are the preset's (only the sixth's label differs: brisk_light for brisk)."""
+    record = build_source(str(FILES[0].parent / "curriculum_patient.toml"))
+    preset = build_source("curriculum_rig")
+    assert stages(record) == stages(preset)
+    assert [st.label for st in preset.stages][-2:] == ["brisk", "patient"]

@@ -107,10 +107,29 @@ def test_a_speed_target_picks_the_safest_fast_enough_candidate_not_the_fastest()
     assert order(1.5) == [4, 3, 2, 1, 5]       # 3 and 4 tie on success: the later update
     assert order(1.45) == [3, 2, 4, 1, 5]      # under the target by success, then by speed
     assert order(0.9) == [2, 3, 4, 1, 5]       # none fast enough: the bar rule's order
+    for bad in (0, -1.0, float("nan"), float("inf"), True):
+        with pytest.raises(EvaluationError, match="--speed-max .* is invalid"):
+            select(["x.pt"], "standard", rule="bar", speed_max=bad)
     with pytest.raises(EvaluationError, match="--speed-max 0 is invalid"):
         select(["x.pt"], "standard", rule="bar", speed_max=0)
     with pytest.raises(EvaluationError, match="add --rule bar"):
         select(["x.pt"], "standard", speed_max=2.0)
+
+
+def test_select_passes_the_speed_target_to_the_ranking(monkeypatch):
+    import learner.select as sel
+    ok = dict(big=(0.9, 0.1, 3.0))
+    rows = {"fast.pt": scened(1, 0.97, 0.97, 0.02, door=(0.96, 0.03, 1.0), **ok),
+            "safe.pt": scened(2, 0.99, 0.99, 0.00, door=(0.99, 0.00, 1.4), **ok)}
+    def score(path, *a):  # a scored row without evaluating: the ranking is under test
+        return {**rows[path], "path": path, "update": rows[path]["checkpoint_update"]}
+    monkeypatch.setattr(sel, "_score", score)
+    monkeypatch.setattr(sel, "speed_scenes", lambda suite, labels=None: ["door"])
+    plain = select(list(rows), "tiny", rule="bar")
+    target = select(list(rows), "tiny", rule="bar", speed_max=1.5)
+    assert plain["pick"] == "fast.pt" and target["pick"] == "safe.pt"
+    assert target["speed_max"] == 1.5 and "speed_max" not in plain
+    assert select(list(rows), "tiny", rule="bar", speed_max=0.5)["pick"] == "fast.pt"
 
 
 def test_speed_scenes_default_to_the_suites_circles_and_refuse_unknown_labels():
