@@ -24,6 +24,18 @@ training; ``tiny``: two scenes for smoke tests)::
     file = "scenes/warehouse.toml"   # a fixed TOML scene, relative to the suite file
                                      # (or inline robots / obstacles / random as in a scene file)
 
+``extends = "standard"`` (a built-in suite or a path, relative to this file) starts from that
+suite: its top-level fields are the defaults of this file's, a ``[[scene]]`` whose ``label``
+names one of its scenes changes only the fields it gives, and a new label is a scene appended
+after them (``name`` defaults to this file's stem, not the base's)::
+
+    name = "select_doors100"
+    extends = "standard"
+    episodes = 20              # every scene of standard at 20 episodes...
+    [[scene]]
+    label = "bottleneck"       # ...but this one at 100
+    episodes = 100
+
 Each scene is parsed with ``envsim.mix.entry_from_dict``; a generator scene is evaluated as a
 one-entry :class:`envsim.SceneMix` (its parameters drawn from each episode's seed), a fixed
 scene as its :class:`envsim.ScenarioSpec`. Every scene of a split runs the same episode seeds
@@ -143,13 +155,64 @@ def load_suite(name_or_path: str | Path | Suite) -> Suite:
         raise EvaluationError(
             f"--suite {name!r} is neither a built-in suite "
             f"({' | '.join(builtin_suites()) or 'none'}) nor an existing TOML file")
+    return suite_from_dict(_suite_raw(path), source=str(path), base_dir=path.parent)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as e:
         raise EvaluationError(f"suite file {str(path)!r} cannot be read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise EvaluationError(f"suite file {str(path)!r} is not valid TOML: {e}") from None
-    return suite_from_dict(raw, source=str(path), base_dir=path.parent)
+
+
+def _suite_raw(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A suite file's parsed TOML with ``extends`` resolved (module docstring): the base's
+    fields and scenes, this file's on top; a base scene's relative ``file`` made absolute,
+    since it is relative to the base."""
+    raw = _read_toml(path)
+    if "extends" not in raw:
+        return raw
+    here = path.resolve()
+    base_name = raw["extends"]
+    if not isinstance(base_name, str) or not base_name:
+        raise EvaluationError(f"{path}: extends = {base_name!r}; allowed: a built-in suite "
+                              f"({' | '.join(builtin_suites())}) or a suite TOML path")
+    base = SUITES_DIR / f"{base_name}.toml" if base_name in builtin_suites() \
+        else path.parent / base_name
+    if not base.is_file():
+        raise EvaluationError(f"{path}: extends = {base_name!r} is neither a built-in suite "
+                              f"({' | '.join(builtin_suites())}) nor a file next to it")
+    if base.resolve() in (*chain, here):
+        raise EvaluationError(f"{path}: extends {base_name!r} in a loop")
+    merged = {k: v for k, v in _suite_raw(base, (*chain, here)).items() if k != "name"}
+    scenes = []
+    for sc in merged.get("scene", []):
+        sc = dict(sc) if isinstance(sc, Mapping) else sc
+        if isinstance(sc, dict) and isinstance(sc.get("file"), str) \
+                and not Path(sc["file"]).is_absolute():
+            sc["file"] = str(base.parent / sc["file"])
+        scenes.append(sc)
+    labels = [sc.get("label", sc.get("generator")) if isinstance(sc, Mapping) else None
+              for sc in scenes]
+    own = raw.get("scene", [])
+    if not isinstance(own, list):
+        raise EvaluationError(f"{path}: scene must be an array of tables ([[scene]] entries)")
+    for i, sc in enumerate(own):
+        label = sc.get("label") if isinstance(sc, Mapping) else None
+        if not isinstance(label, str) or not label:
+            raise EvaluationError(f"{path}: scene[{i}] needs a label in a suite that extends "
+                                  f"another (to change one of {labels} or add a scene)")
+        if label in labels:
+            scenes[labels.index(label)] = {**scenes[labels.index(label)], **sc}
+        else:
+            scenes.append(dict(sc))
+            labels.append(label)
+    merged.update({k: v for k, v in raw.items() if k not in ("extends", "scene")})
+    merged.setdefault("name", path.stem)
+    merged["scene"] = scenes
+    return merged
 
 
 def suite_from_dict(raw: Mapping[str, Any], source: str = "<dict>",

@@ -265,6 +265,40 @@ def test_bad_suite_file_names_the_scene_and_field(tmp_path, patch, words):
     assert str(p) in str(e.value)
 
 
+def test_a_suite_extends_another_changing_and_adding_scenes_by_label(tmp_path):
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "pair.toml").write_text(
+        'name = "pair"\narena_side_m = 10.0\n[[robots]]\nstart = [-3.0, 0.0, 0.0]\n'
+        'goal = [3.0, 0.0]\n[[robots]]\nstart = [3.0, 1.0, 3.1]\ngoal = [-3.0, 1.0]\n')
+    base = tmp_path / "base.toml"
+    base.write_text('name = "base"\ndescription = "b"\nvalidation_seed = 1\ntest_seed = 2\n'
+                    'episodes = 7\n[[scene]]\nlabel = "pair"\nfile = "scenes/pair.toml"\n'
+                    '[[scene]]\ngenerator = "swap"\n')
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    child = sub / "more.toml"
+    child.write_text('extends = "../base.toml"\nepisodes = 3\n[[scene]]\nlabel = "swap"\n'
+                     'episodes = 9\n[[scene]]\nlabel = "c6"\ngenerator = "circle"\n'
+                     'n_robots = 6\n')
+    st = load_suite(child)
+    assert st.name == "more" and st.description == "b" and st.validation_seed == 1
+    assert [(x.label, x.episodes) for x in st.scenes] == [("pair", 3), ("swap", 9), ("c6", 3)]
+    assert st.scenes[0].source.n_robots == 2  # the base's file, relative to the base
+    std = load_suite("standard")
+    (tmp_path / "all.toml").write_text('extends = "standard"\n')
+    assert load_suite(tmp_path / "all.toml").scenes == std.scenes
+    for text, words in {'extends = "nope.toml"\n': ["'nope.toml'", "neither a built-in"],
+                        'extends = 3\n': ["extends = 3", "standard"],
+                        'extends = "standard"\n[[scene]]\ngenerator = "swap"\n':
+                            ["scene[0] needs a label", "'square'"],
+                        'extends = "loop.toml"\n': ["in a loop"]}.items():
+        bad = tmp_path / "loop.toml"
+        bad.write_text(text)
+        with pytest.raises(EvaluationError) as e:
+            load_suite(bad)
+        assert all(w in str(e.value) for w in words), str(e.value)
+
+
 def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
     p = subprocess.run([sys.executable, "-m", "learner.evaluate", "--policy", "straight",
                         "--suite", "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
