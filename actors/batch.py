@@ -18,7 +18,8 @@ Wire format (version 1), msgpack only, never pickle::
 
 :meth:`TrajectoryBatch.from_bytes` trusts nothing: every problem (not bytes, not msgpack, wrong
 structure, schema, version, dtype, shape, size, limit, NaN/inf, inconsistent indices, unknown
-keys) raises :class:`BatchFormatError` naming the field and what is allowed.
+keys; with ``depth_mm_range``, depth the configured sensor cannot write) raises
+:class:`BatchFormatError` naming the field and what is allowed.
 """
 
 from __future__ import annotations
@@ -262,10 +263,16 @@ class TrajectoryBatch:
         return b
 
     @classmethod
-    def from_bytes(cls, b: bytes) -> TrajectoryBatch:
-        """Decode and fully check a batch; every failure raises :class:`BatchFormatError`."""
+    def from_bytes(cls, b: bytes, depth_mm_range: tuple[int, int] | None = None
+                   ) -> TrajectoryBatch:
+        """Decode and fully check a batch; every failure raises :class:`BatchFormatError`.
+        ``depth_mm_range`` (:func:`depth_mm_range` of the sensor) also refuses depth frames
+        with values the configured sensor cannot write."""
         try:
-            return _decode(b)
+            batch = _decode(b)
+            if depth_mm_range is not None:
+                _check_depth(batch, depth_mm_range)
+            return batch
         except BatchFormatError:
             raise
         except Exception as exc:  # the contract: nothing else escapes
@@ -546,6 +553,26 @@ def _check_semantics(b: TrajectoryBatch) -> None:
         )
     if len(b.ep_length) and int(b.ep_length.min()) < 1:
         raise BatchFormatError("array 'ep_length' must be >= 1 (a finished episode has a step)")
+
+
+DEPTH_ARRAYS = ("depth_mm", "context_mm", "boot_depth_mm")
+
+
+def depth_mm_range(min_range_m: float, max_range_m: float) -> tuple[int, int]:
+    """The uint16 millimetres a depth sensor clipped to ``[min_range_m, max_range_m]`` writes
+    (no return reads as the far clip), with 1 mm each side for the float32 rounding."""
+    return max(0, round(min_range_m * 1000) - 1), round(max_range_m * 1000) + 1
+
+
+def _check_depth(b: TrajectoryBatch, mm_range: tuple[int, int]) -> None:
+    lo, hi = mm_range
+    for name in DEPTH_ARRAYS:
+        arr = getattr(b, name)
+        if arr.size and (int(arr.min()) < lo or int(arr.max()) > hi):
+            bad = int(arr.min()) if int(arr.min()) < lo else int(arr.max())
+            raise BatchFormatError(
+                f"array {name!r} holds depth {bad} mm; allowed {lo}..{hi} mm (what the "
+                "configured sensor writes: its clip range, no return as the far clip)")
 
 
 def empty_arrays(height: int, width: int, history: int) -> dict[str, np.ndarray]:

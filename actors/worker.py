@@ -348,8 +348,12 @@ class RolloutWorker:
         s["last_agent_steps_per_s"] = batch.n_rows / dt if dt > 0 else 0.0
         return batch
 
-    def collect_bytes(self) -> bytes:
-        """``collect().to_bytes()``: what the Ray actor returns to the learner."""
+    def collect_bytes(self, stage: int | None = None) -> bytes:
+        """``collect().to_bytes()``: what the Ray actor returns to the learner. ``stage``
+        (a curriculum's) is entered first, so a restarted process collects in the learner's
+        stage from its first call; None or 0 without a curriculum changes nothing."""
+        if stage is not None and stage != self.stage:
+            self.set_stage(stage)
         return self.collect().to_bytes()
 
     def stats(self) -> dict[str, Any]:

@@ -16,15 +16,17 @@ row leads with is stacked / default on the first backend; every backend's pair i
 recorded, and ``stacked torch / default`` compares against the stacked network as the actors
 ran it before onnxruntime.
 
-``--trained`` gives each network a trained generalist's weights (``policies/generalist_v4.pt``,
-per-frame, and ``policies/generalist_v2.pt``, stacked; both the paper's 80x64 camera, which the
-worker here renders) so robots live as long as they do in training; with random weights
-robots die within a few steps and calls carry few robots. The row reports the robots per
-forward call, which is what the ratio depends on.
+``--trained`` gives each network a trained generalist's weights, both for the paper's 80x64
+camera, which the worker here renders: ``policies/generalist_v4.pt`` (per-frame) and the
+stacked checkpoint ``--stacked-policy`` names (no stacked release is kept in ``policies/``;
+release 2's ``policies/generalist_v2.pt`` is at the commit CHANGELOG.md names), so robots live
+as long as they do in training; with random weights robots die within a few steps and calls
+carry few robots. The row reports the robots per forward call, which is what the ratio
+depends on.
 
     python benchmarks/actor_inference.py [--scenario circle --n-robots 8]
     python benchmarks/actor_inference.py --backends onnxruntime,torch,module
-    python benchmarks/actor_inference.py --scenario generalist --trained
+    python benchmarks/actor_inference.py --scenario generalist --trained --stacked-policy V2.pt
 """
 
 from __future__ import annotations
@@ -47,8 +49,7 @@ from learner import config as C  # noqa: E402
 
 
 ROOT = Path(__file__).resolve().parent.parent
-TRAINED = {"per_frame": ROOT / "policies" / "generalist_v4.pt",
-           "stacked": ROOT / "policies" / "generalist_v2.pt"}
+PER_FRAME_TRAINED = ROOT / "policies" / "generalist_v4.pt"
 
 
 BACKENDS = ("onnxruntime", "torch", "module")
@@ -67,10 +68,11 @@ def infer_ms(encoder: str, args: argparse.Namespace,
                       inference="torch" if backend == "module" else backend)
     if args.trained:
         from actors import state_dict_to_numpy
-        from learner.evaluate import load_policy
-        net = load_policy(TRAINED[encoder]).net
+        from evaluation.core import load_policy
+        path = PER_FRAME_TRAINED if encoder == "per_frame" else Path(args.stacked_policy)
+        net = load_policy(path).net
         if net.encoder != encoder:
-            raise SystemExit(f"{TRAINED[encoder]} holds a {net.encoder} net, not {encoder}")
+            raise SystemExit(f"{path} holds a {net.encoder} net, not {encoder}")
         w.set_weights(state_dict_to_numpy(net), 0)
     if backend == "module":  # the same API; the worker's inference view swapped for the module
         w._acting = w.policy
@@ -98,13 +100,17 @@ def main() -> None:
     p.add_argument("--fragment-steps", type=int, default=128)
     p.add_argument("--fragments", type=int, default=3)
     p.add_argument("--trained", action="store_true",
-                   help="trained generalist weights for both networks (policies/)")
+                   help="trained generalist weights for both networks (needs --stacked-policy)")
+    p.add_argument("--stacked-policy", metavar="CHECKPOINT", default=None,
+                   help="with --trained: a stacked network's checkpoint for the paper's camera")
     p.add_argument("--backends", default="onnxruntime,torch",
                    help=f"comma-separated, first one leads the row: {' | '.join(BACKENDS)}")
     p.add_argument("--repeats", type=int, default=3,
                    help="measure every pair this many times, interleaved; report medians")
     p.add_argument("--no-append", action="store_true")
     args = p.parse_args()
+    if args.trained and not args.stacked_policy:
+        p.error("--trained needs --stacked-policy CHECKPOINT (a stacked network, 80x64 camera)")
     backends = args.backends.split(",")
     bad = [b for b in backends if b not in BACKENDS]
     if bad or not backends:

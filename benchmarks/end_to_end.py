@@ -50,17 +50,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import append_row, machine  # noqa: E402
 
 
-def run(tag: str, args: list[str], workdir: Path) -> dict:
+def run(tag: str, args: list[str], workdir: Path, root: Path = ROOT,
+        env_extra: dict[str, str] | None = None) -> dict:
+    """One ``learner.main`` run from the checkout ``root`` (this one, or a baseline commit's
+    worktree), with ``env_extra`` in its environment."""
     run_dir = workdir / tag
     cmd = [sys.executable, "-m", "learner.main", *args, "--run-dir", str(run_dir), "--quiet"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    out = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    env = {**os.environ, "PYTHONPATH": str(root), **(env_extra or {})}
+    out = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"{tag} run failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}")
     rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
     actors = json.loads((run_dir / "actors.json").read_text())["actors"]
-    first, last = rows[0], rows[-1]
+    # steady state: from the first third's last update (start-up and the allocator's first
+    # growth left out) to the last
+    first, last = rows[len(rows) // 3], rows[-1]
     steady = (last["agent_steps"] - first["agent_steps"]) / (last["wall_s"] - first["wall_s"])
+    tail = rows[len(rows) // 3 + 1:]
+    user = sum(r.get("proc/cpu_user_s", 0.0) for r in tail)
+    system = sum(r.get("proc/cpu_sys_s", 0.0) for r in tail)
     stats = [a["stats"] for a in actors]
     return {
         "steady": steady,
@@ -76,16 +84,24 @@ def run(tag: str, args: list[str], workdir: Path) -> dict:
         "transfer_s": last["time/decode_s"] + last["time/publish_s"],
         "bytes_per_step": last["batch_bytes_per_agent_step"],
         "lag": sum(r["policy_lag_mean"] for r in rows) / len(rows),
+        # the learner process over the steady part (absent from runs before proc/* metrics)
+        "learner_sys_frac": system / (user + system) if user + system > 0 else float("nan"),
+        "faults_per_update": (sum(r.get("proc/page_faults", 0.0) for r in tail) / len(tail)
+                              if tail and "proc/page_faults" in tail[-1] else float("nan")),
         "cmd": " ".join(["python -m learner.main", *args]),
     }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--baseline", choices=("serial", "stacked", "1-thread"), default="serial",
+    p.add_argument("--baseline", choices=("serial", "stacked", "1-thread", "malloc-off", "ref"),
+                   default="serial",
                    help="serial: 2 Ray actors vs one in-process loop; stacked: the default "
                    "network vs the stacked one, both on 2 Ray actors; 1-thread: the default "
-                   "config vs run.learner_threads = 1, both on 2 Ray actors")
+                   "config vs run.learner_threads = 1, both on 2 Ray actors; malloc-off: the "
+                   "default vs DEPTHSWARM_MALLOC=off; ref: this checkout vs the commit --ref")
+    p.add_argument("--ref", default="HEAD", help="the baseline commit of --baseline ref (run "
+                   "from a temporary git worktree with the same Python environment)")
     p.add_argument("--scenario", default=None, help="env.scenario of both runs (default: the "
                    "config's)")
     p.add_argument("--pairs", type=int, default=1, help="interleaved pairs of runs (stacked, "
@@ -98,7 +114,7 @@ def main() -> None:
     p.add_argument("--minibatches", type=int, default=None)
     p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     a = p.parse_args()
-    if a.baseline in ("stacked", "1-thread"):
+    if a.baseline in ("stacked", "1-thread", "malloc-off", "ref"):
         return compare_default(a)
     for k, v in (("envs_per_actor", 1), ("fragment_steps", 32), ("update_agent_steps", 256),
                  ("epochs", 2), ("minibatches", 4)):
@@ -165,6 +181,8 @@ def compare_default(a: argparse.Namespace) -> None:
             args += ["--set", f"ppo.{key}={v}"]
     if a.baseline == "1-thread":
         return compare_threads(a, args)
+    if a.baseline in ("malloc-off", "ref"):
+        return compare_baseline(a, args)
     stacked_args = [*args, "--set", 'ppo.encoder="stacked"', "--set", "ppo.segment_steps=0",
                     "--set", 'rollout.inference="torch"']
     default, stacked = run_pairs(a.pairs, ("default", args), ("stacked", stacked_args))
@@ -192,18 +210,72 @@ def compare_default(a: argparse.Namespace) -> None:
             ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
 
 
-def run_pairs(pairs: int, a: tuple[str, list[str]], b: tuple[str, list[str]]
-              ) -> tuple[dict, dict]:
-    """``pairs`` interleaved runs of ``a`` and ``b`` (tag, args); their mean rows."""
+def run_pairs(pairs: int, a: tuple[str, list[str]], b: tuple[str, list[str]],
+              b_root: Path = ROOT, b_env: dict[str, str] | None = None,
+              each: list | None = None) -> tuple[dict, dict]:
+    """``pairs`` interleaved runs of ``a`` and ``b`` (tag, args; ``b`` from the checkout
+    ``b_root`` with ``b_env``); their mean rows. ``each`` receives every pair's two rows."""
     workdir = Path(tempfile.mkdtemp(prefix="e2e_bench_"))
     ra, rb = [], []
     try:
         for i in range(pairs):
             ra.append(run(f"{a[0]}{i}", a[1], workdir))
-            rb.append(run(f"{b[0]}{i}", b[1], workdir))
+            rb.append(run(f"{b[0]}{i}", b[1], workdir, b_root, b_env))
+            print(f"pair {i + 1}/{pairs}: {a[0]} {ra[-1]['steady']:.0f}, {b[0]} "
+                  f"{rb[-1]['steady']:.0f} agent-steps/s", file=sys.stderr, flush=True)
+            if each is not None:
+                each.append((ra[-1], rb[-1]))
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     return mean_run(ra), mean_run(rb)
+
+
+def each(pairs: list, side: int) -> str:
+    return ", ".join(f"{p[side]['steady']:.0f}" for p in pairs)
+
+
+def compare_baseline(a: argparse.Namespace, args: list[str]) -> None:
+    """The default config against the same config with the allocator settings off
+    (``malloc-off``) or against the commit ``--ref`` (``ref``: e.g. the one before a change),
+    in ``--pairs`` interleaved pairs; each pair's rates are printed and recorded."""
+    pairs: list = []
+    if a.baseline == "malloc-off":
+        tag, root, env = "malloc-off", ROOT, {"DEPTHSWARM_MALLOC": "off"}
+        default, base = run_pairs(a.pairs, ("default", args), (tag, args), root, env, pairs)
+    else:
+        rev = subprocess.run(["git", "rev-parse", "--short", a.ref], cwd=ROOT, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        tag, root, env = rev, Path(tempfile.mkdtemp(prefix="e2e_ref_")) / "tree", None
+        subprocess.run(["git", "worktree", "add", "--detach", str(root), rev], cwd=ROOT,
+                       check=True, capture_output=True)
+        try:
+            default, base = run_pairs(a.pairs, ("default", args), (tag, args), root, env,
+                                      pairs)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(root)], cwd=ROOT,
+                           capture_output=True)
+    ratio = default["steady"] / base["steady"]
+    for name, r in (("default", default), (tag, base)):
+        print(f"{name:>10}: {r['steady']:.0f} agent-steps/s steady ({r['updates']:.0f} updates, "
+              f"{r['wall_s']:.1f} s); {breakdown(r)}; learner system CPU "
+              f"{100 * r['learner_sys_frac']:.1f} %, page faults/update "
+              f"{r['faults_per_update']:.0f}")
+    print(f"ratio default/{tag}: {ratio:.2f} (mean of {a.pairs} interleaved pairs)")
+    if not a.no_append:
+        append_row(
+            f"End-to-end: default vs {a.baseline} (2 Ray actors, default config)",
+            ["setup", "baseline", "default agent-steps/s (each pair)",
+             "baseline agent-steps/s (each pair)", "ratio of means",
+             "learner system CPU % / page faults per update, default",
+             "default time s (env (render)/infer/update/wait/transfer)", "machine"],
+            [f"{a.total_steps} agent-steps x {a.pairs} pairs, "
+             f"{a.scenario or 'the config scenario'}", tag,
+             f"{default['steady']:.0f} ({each(pairs, 0)})",
+             f"{base['steady']:.0f} ({each(pairs, 1)})",
+             f"{ratio:.2f}",
+             f"{100 * default['learner_sys_frac']:.1f} / {default['faults_per_update']:.0f}",
+             breakdown(default), machine()],
+            ("python benchmarks/end_to_end.py " + " ".join(sys.argv[1:])).strip())
 
 
 def compare_threads(a: argparse.Namespace, args: list[str]) -> None:

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 # isort: off
 import envsim  # noqa: E402  (first: sets MUJOCO_GL before mujoco is imported)
 from _report import append_row, machine  # noqa: E402
-from learner.suite import load_suite  # noqa: E402
+from evaluation.suite import load_suite  # noqa: E402
 # isort: on
 
 

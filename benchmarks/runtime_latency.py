@@ -1,6 +1,6 @@
 """Robot runtime latency per control step on one core: a 640x480 uint16 frame in, a command out.
 
-    python benchmarks/runtime_latency.py                     # exports policies/square_v1.pt
+    python benchmarks/runtime_latency.py                     # exports policies/generalist_v4.pt
     python benchmarks/runtime_latency.py --policy policy.onnx --steps 3000
 
 What one step is: ``runtime.Policy.act(frame, goal=(x, y), pose=(x, y, yaw))`` — validate the
@@ -16,7 +16,7 @@ Measured in the same run, on the same core:
   the ratio is taken against),
 - the ``area`` resampling instead of the policy's ``point`` sampling,
 - the torch forward pass of the same network on one 80x64 history (``PolicyNet``, 1 thread),
-  what ``learner.evaluate`` runs per batch.
+  what ``evaluation`` runs per batch.
 
 Both wall time (``perf_counter``) and this thread's CPU time (``thread_time``) are reported:
 on a machine that is busy with other work the wall-clock tail measures the scheduler, and
@@ -88,7 +88,8 @@ def time_steps(fn, frames: list[np.ndarray], steps: int, warmup: int = 100):
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--policy", default=None,
-                   help="an exported .onnx (default: export policies/square_v1.pt to a temp file)")
+                   help="an exported .onnx (default: export policies/generalist_v4.pt to a temp "
+                        "file)")
     p.add_argument("--sensor", default="640x480@57", help="WxH@HFOV of the frames")
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--core", type=int, default=None, help="CPU to pin to (default: the last)")
@@ -100,16 +101,16 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     import runtime
-    from learner.evaluate import load_policy
-    from learner.runtime_eval import parse_sensor
+    from evaluation.closed_loop import parse_sensor
+    from evaluation.core import load_policy
 
-    src = ROOT / "policies" / "square_v1.pt"
+    src = ROOT / "policies" / "generalist_v4.pt"
     tmp = None
     if a.policy is None:
         from learner.export import export_onnx
 
         tmp = tempfile.TemporaryDirectory()
-        a.policy = str(export_onnx(src, Path(tmp.name) / "square_v1.onnx")["path"])
+        a.policy = str(export_onnx(src, Path(tmp.name) / "generalist_v4.onnx")["path"])
     s = parse_sensor(a.sensor)
     model = runtime.Model(a.policy, threads=1)
     c = model.contract

@@ -23,6 +23,9 @@ RUN apt-get update \
 # The CPU build of torch first, from PyTorch's CPU index, so that installing the
 # project below keeps it instead of pulling the CUDA wheels from PyPI.
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+# The Ray that pyproject.toml pins and the KubeRay manifests name (rayVersion): every node and
+# every driver of a cluster must run the same one.
+RUN pip install "ray[default]==2.61.0"
 
 COPY . /opt/depthswarm/src
 RUN pip install /opt/depthswarm/src

@@ -24,8 +24,13 @@ provider:
   type: aws
   region: us-west-2
   availability_zone: us-west-2a,us-west-2b
-  # Nodes talk over their private IPs; the security group Ray creates admits
-  # only the nodes of this cluster and SSH. Only the head has a public IP.
+  # false: `ray up` (run from your laptop) reaches every node, head and
+  # workers alike, over its public IP, so every node gets one (in a default
+  # VPC subnet). The security group Ray creates admits SSH from anywhere and
+  # everything else only from the cluster's own nodes; Ray's traffic between
+  # nodes uses their private IPs. For nodes with no public IP, run `ray up`
+  # from a machine inside the VPC with use_internal_ips: true and subnets
+  # without public IPs (SubnetIds in node_config).
   use_internal_ips: false
   cache_stopped_nodes: false
 
@@ -88,6 +93,9 @@ setup_commands:
   # The CPU wheel of torch first, so `pip install` of the project keeps it and
   # does not pull the CUDA build.
   - ~/venv/bin/pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+  # The Ray pyproject.toml pins: the autoscaler on the head, this file's
+  # auth_mode (2.61) and every driver must agree.
+  - ~/venv/bin/pip install "ray[default]==2.61.0"
   - ~/venv/bin/pip install ~/depthswarm
 
 head_setup_commands:

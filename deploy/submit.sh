@@ -69,9 +69,12 @@ fi
 
 # Env for every process of the job (driver and actors); the nodes export the
 # same, this keeps a job right on a cluster started without deploy/start-*.sh.
-RUNTIME_ENV=$(printf '{"env_vars": {"MUJOCO_GL": "%s", "PYOPENGL_PLATFORM": "%s", %s}, %s}' \
-    "$MUJOCO_GL" "$MUJOCO_GL" '"LP_NUM_THREADS": "1"' \
-    '"excludes": [".git", ".venv", "runs", "**/__pycache__", "*.pt"]')
+# Excluded from the upload: git, venvs, caches and run output (runs/, any
+# checkpoints/ directory). The shipped policies/*.pt go with it, so
+# `-- --init-from policies/default.pt` finds its policy on the cluster.
+EXCLUDES='[".git", ".venv", "**/.venv", "runs", "**/checkpoints", "**/__pycache__", ".pytest_cache", ".ruff_cache", ".hypothesis"]'
+RUNTIME_ENV=$(printf '{"env_vars": {"MUJOCO_GL": "%s", "PYOPENGL_PLATFORM": "%s", %s}, "excludes": %s}' \
+    "$MUJOCO_GL" "$MUJOCO_GL" '"LP_NUM_THREADS": "1"' "$EXCLUDES")
 
 CMD=("$RAY_BIN" job submit
     --address "$DASHBOARD_ADDRESS"

@@ -27,7 +27,7 @@ import torch  # noqa: E402
 from actors import FrameFeatureCache  # noqa: E402
 from actors.acting import ActingNet  # noqa: E402
 from envsim import constants as EC  # noqa: E402
-from learner import evaluate as E  # noqa: E402
+from evaluation import core as E  # noqa: E402
 # isort: on
 
 
@@ -42,7 +42,7 @@ def main() -> None:
     p.add_argument("--json")
     args = p.parse_args()
     pol = E.load_policy(args.policy)
-    env_cfg = E._env_config(pol.train_config, max_steps=400)
+    env_cfg = E.eval_env_config(pol.train_config, max_steps=400)
     env = envsim.SwarmEnv(args.scenario, config=env_cfg, seed=args.seed,
                           **({"n_robots": args.n_robots} if args.n_robots else {}))
     half_fov = math.radians(env.depth_spec.hfov_deg) / 2
@@ -56,9 +56,9 @@ def main() -> None:
         restart = np.ones((1, env.n_agents), bool)
         while not env.done:
             # the evaluation's own acting step (feature cache restarted at the reset)
-            (act,) = E._act_batched(acting, [env], [obs], True, gen,
-                                    None if cache is None else (cache, [0], env.n_agents,
-                                                                restart))
+            (act,) = E.act_batched(acting, [env], [obs], True, gen,
+                                   None if cache is None else (cache, [0], env.n_agents,
+                                                               restart))
             active = env.alive.copy()
             out = env.step(act)
             obs = out.obs

@@ -7,7 +7,7 @@ Writes ``learning_curves.png`` (success rate, collision rate, return and episode
 run against wall-clock minutes, so presets are compared at the same wall-clock),
 ``validation_curves.png`` (the periodic validation's ``eval/*`` by wall-clock, where a run has
 them) and prints a markdown table of every ``docs/eval/*.json``. Suite results
-(``learner.evaluate --suite ... --json``) become one side-by-side table::
+(``python -m evaluation --suite ... --json``) become one side-by-side table::
 
     python docs/make_figures.py --suite policy=docs/eval/suite_policy.json \
         --suite orca=docs/eval/suite_orca.json --sweep policy=docs/eval/sweep_policy.json

@@ -21,9 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
 import envsim  # noqa: E402,F401  (first: sets MUJOCO_GL before mujoco is imported)
-from learner.evaluate import Policy  # noqa: E402
-from learner.orca import OrcaFovController  # noqa: E402
-from learner.suite import run_suite  # noqa: E402
+from evaluation.core import Policy  # noqa: E402
+from evaluation.orca import OrcaFovController  # noqa: E402
+from evaluation.suite import run_suite  # noqa: E402
 # isort: on
 
 

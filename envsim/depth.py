@@ -13,7 +13,7 @@ single ``mjr_readPixels``: one scene update, one read, ``n`` draws.
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import mujoco
 import numpy as np
@@ -25,17 +25,27 @@ MAX_RENDER_SIDE_PX = 4096  # per camera: one 4096x4096 render is 64 MiB of depth
 MAX_RIG_HFOV_DEG = 200.0  # a rig's views share one centre on the front of the body
 
 
+def _field(default: float, help: str) -> float:
+    """A config field with its one-line help (``learner.config`` shows it as ``env.camera.*``)."""
+    return field(default=default, metadata={"help": help})
+
+
 @dataclass(frozen=True)
 class DepthSpec:
     """What a depth observation is: image size, field of view, range and history length."""
 
-    width: int = C.DEPTH_WIDTH
-    height: int = C.DEPTH_HEIGHT
-    hfov_deg: float = C.DEPTH_HFOV_DEG
-    min_range_m: float = C.DEPTH_MIN_RANGE_M
-    max_range_m: float = C.DEPTH_MAX_RANGE_M
-    history: int = C.DEPTH_HISTORY
-    views: int = 1
+    width: int = _field(C.DEPTH_WIDTH, "image columns the policy sees (all views together)")
+    height: int = _field(C.DEPTH_HEIGHT, "image rows the policy sees")
+    hfov_deg: float = _field(C.DEPTH_HFOV_DEG, "horizontal field of view in degrees, of the "
+                             "whole rig when views > 1")
+    min_range_m: float = _field(C.DEPTH_MIN_RANGE_M, "nearer pixels read this (the sensor's "
+                                "minimum range, metres)")
+    max_range_m: float = _field(C.DEPTH_MAX_RANGE_M, "farther pixels, and pixels that see "
+                                "nothing, read this (metres)")
+    history: int = _field(C.DEPTH_HISTORY, "frames stacked into one observation (motion from "
+                          "depth alone)")
+    views: int = _field(1, "pinhole cameras side by side that tile hfov_deg (a rig on one "
+                        "robot); 1 = one camera")
     """Pinhole cameras side by side that tile ``hfov_deg`` (a rig of several depth cameras on
     one robot, at one optical centre, each turned by its share of the view): each covers
     ``hfov_deg / views`` over ``width / views`` columns, the leftmost columns the leftmost
@@ -67,16 +77,15 @@ class CameraConfig(DepthSpec):
     output size directly (the default and the fast path).
     """
 
-    render_scale: int = 1
-    noise_scale: float = 0.0
-    """Range-dependent Kinect depth noise, in units of the Nguyen et al. model
-    (``envsim/sensor.py``); 0 = a perfect renderer."""
-    dropout: float = 0.0
-    """Probability that a pixel has no return (reads as ``max_range_m``)."""
-    height_jitter_m: float = 0.0
-    """Half-width of the per-episode uniform jitter of the camera height."""
-    pitch_jitter_deg: float = 0.0
-    """Half-width of the per-episode uniform jitter of the camera pitch."""
+    render_scale: int = _field(1, "render at this many times the output size and "
+                               "block-average down (10 = the paper's 800x640 render)")
+    noise_scale: float = _field(0.0, "range-dependent Kinect depth noise, in units of the "
+                                "Nguyen et al. model (envsim/sensor.py); 0 = a perfect renderer")
+    dropout: float = _field(0.0, "probability that a pixel has no return (reads max_range_m)")
+    height_jitter_m: float = _field(0.0, "half-width of the per-episode uniform jitter of the "
+                                    "camera height, metres")
+    pitch_jitter_deg: float = _field(0.0, "half-width of the per-episode uniform jitter of the "
+                                     "camera pitch, degrees")
 
     def __post_init__(self) -> None:
         checks = [
@@ -143,13 +152,13 @@ class CameraConfig(DepthSpec):
         return self.max_range_m * 4.0
 
 
-_MM_PER_M = np.float32(1000.0)
+MM_PER_M = np.float32(1000.0)
 
 
 def depth_mm_to_m(depth_mm: np.ndarray) -> np.ndarray:
     """uint16 millimetres to float32 metres. The env and the learner both use this one."""
     # Division (not multiplication by 0.001) is exact at whole metres: 4500 mm -> 4.5 m.
-    return depth_mm.astype(np.float32) / _MM_PER_M
+    return depth_mm.astype(np.float32) / MM_PER_M
 
 
 def tile_grid(n: int, w: int, h: int, max_w: int = 4096) -> tuple[int, int]:
@@ -275,7 +284,7 @@ class DepthCameras:
         np.clip(depth, cfg.min_range_m, cfg.max_range_m, out=depth)
         if s > 1:  # the paper's path: render large, average blocks of s x s pixels
             depth = depth.reshape(cfg.height, s, cfg.view_width, s).mean(axis=(1, 3))
-        np.rint(depth * _MM_PER_M, out=out, casting="unsafe")
+        np.rint(depth * MM_PER_M, out=out, casting="unsafe")
 
     def close(self) -> None:
         if self._con is not None:

@@ -35,7 +35,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -49,31 +49,45 @@ PROGRESS_DISTANCES = ("auto", "straight", "route")
 MAX_REWARD_MAGNITUDE = 1000.0  # |terminal rewards| and |weights|; a step's reward < 1e4
 
 
+def _field(default: float | str, help: str, **extra: object) -> float | str:
+    """A config field with its one-line help (``learner.config`` shows it as ``env.reward.*``)."""
+    return field(default=default, metadata={"help": help, **extra})
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Reward weights. The defaults are the paper's."""
 
-    goal_reward: float = C.GOAL_REWARD
-    goal_radius_m: float = C.GOAL_RADIUS_M
-    progress_weight: float = 1.0
-    collision_reward: float = C.COLLISION_REWARD
-    rotation_weight: float = 1.0
-    rotation_threshold: float = 0.0
-    proximity_radius_m: float = 0.0
-    proximity_weight: float = 0.0
-    proximity_static_radius_m: float = 0.0
-    """Free space to a wall or obstacle below which the proximity term applies too (0: robots
-    only, as before)."""
-    proximity_ttc_s: float = 0.0
-    """Time to collision with another robot (at this step's velocities) below which the
-    proximity term applies too (0: off)."""
-    step_reward: float = 0.0
-    """Added to the goal term on every step a robot has not reached its goal (<= 0: a price
-    per step, Habitat's slack reward; 0: off, the paper)."""
-    progress_distance: str = "auto"
-    """The distance whose decrease the progress term pays: "straight" (the paper), "route" (the
-    path round the static scene, :class:`envsim.route.Route`; the observation is unchanged),
-    "auto": "route" where ``EnvConfig.goal_input = "waypoint"``, else "straight"."""
+    goal_reward: float = _field(C.GOAL_REWARD, "paid on the step a robot comes within "
+                                "goal_radius_m of its goal (Eq. 2)")
+    goal_radius_m: float = _field(C.GOAL_RADIUS_M, "distance to the goal that counts as reached, "
+                                  "in metres")
+    progress_weight: float = _field(1.0, "times the metres gained toward the goal each step "
+                                    "(Eq. 2's dense term)")
+    collision_reward: float = _field(C.COLLISION_REWARD, "paid on the step a robot touches "
+                                     "another robot, a wall or an obstacle (Eq. 3)")
+    rotation_weight: float = _field(1.0, "times |omega| (rad/s) subtracted each step, against "
+                                    "spinning (Eq. 4)")
+    rotation_threshold: float = _field(0.0, "|omega| (rad/s) below which turning is free (0: the "
+                                       "paper; Long et al. 2018 use 0.7)")
+    proximity_radius_m: float = _field(0.0, "free space to the nearest robot below which the "
+                                       "near-miss penalty applies (0: off)")
+    proximity_weight: float = _field(0.0, "the near-miss penalty at contact, scaled down "
+                                     "linearly to 0 at the radius (0: off)")
+    proximity_static_radius_m: float = _field(0.0, "free space to a wall or obstacle below which "
+                                              "the near-miss penalty applies too (0: robots "
+                                              "only)")
+    proximity_ttc_s: float = _field(0.0, "time to collision with another robot, at this step's "
+                                    "velocities, below which the near-miss penalty applies too "
+                                    "(0: off)")
+    step_reward: float = _field(0.0, "added on every step before the goal: a price on time "
+                                "(<= 0; Habitat's slack reward; 0: off, the paper)")
+    progress_distance: str = _field("auto", "the distance whose decrease progress pays: "
+                                    "straight (the paper), route (round the static scene) or "
+                                    "auto (route with goal_input = waypoint, else straight)",
+                                    choices=PROGRESS_DISTANCES)
+    """The route is :class:`envsim.route.Route`'s path round the static scene; the observation
+    is the same with either distance."""
 
     def __post_init__(self) -> None:
         if self.progress_distance not in PROGRESS_DISTANCES:

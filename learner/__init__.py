@@ -11,5 +11,9 @@
 - :mod:`learner.rundir`, :mod:`learner.checkpoint`, :mod:`learner.episodes`,
   :mod:`learner.plots`, :mod:`learner.display`: the run directory and what goes into it.
 
+Evaluation (scoring a policy, the suites, the baselines, checkpoint selection) is the
+package :mod:`evaluation`; ``learner.evaluate``, ``learner.select`` and ``learner.compare``
+are deprecated aliases of it for one release.
+
 Importing ``learner`` imports nothing heavy; the submodules import torch, Ray and envsim.
 """

@@ -6,6 +6,14 @@
 its allowed range in the field metadata; constructing a section checks them, so an invalid
 config cannot exist and the error names the key, the value and the allowed range.
 
+``env.reward`` and ``env.camera`` are typed sections made from envsim's own dataclasses
+(``RewardSection`` from ``envsim.RewardConfig``, ``CameraSection`` from
+``envsim.CameraConfig``): the same fields, defaults and help, each field type-checked here and
+the ranges checked by envsim, the error naming ``env.reward.KEY`` / ``env.camera.KEY``. They
+are mappings too (``section["hfov_deg"]``, ``envsim.CameraConfig(**section)``). Building an
+env section imports envsim (and MuJoCo), so set ``MUJOCO_GL`` before the first config is built;
+importing this module imports neither.
+
 Layering (:func:`resolve`): ``preset < --config FILE < CLI flags``. The resolved config is
 written to ``config.toml`` in the run directory (:func:`save`) and :func:`load` reads it back
 to the identical dataclass. TOML has no null, so optional fields use the string ``"none"``.
@@ -24,10 +32,11 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+import typing
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict, dataclass, field, fields, make_dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import tomli_w
 
@@ -52,6 +61,8 @@ def _f(default: Any, help: str, kind: str, *, lo: float | None = None, hi: float
 
 
 def _allowed(meta: Mapping[str, Any]) -> str:
+    if meta.get("section"):
+        return f"a table of env.{meta['section']}.KEY values (--list-keys names them)"
     if meta["choices"]:
         text = " | ".join(meta["choices"])
     elif meta["kind"] in ("int", "float"):
@@ -83,6 +94,17 @@ def _check(section: str, obj: Any) -> None:
             if not isinstance(v, Mapping):
                 raise bad
             object.__setattr__(obj, f.name, dict(v))
+        elif kind == "section":
+            cls = section_class(meta["section"])
+            if not isinstance(v, Mapping):
+                raise bad
+            if not isinstance(v, cls):
+                names = [g.name for g in fields(cls)]
+                unknown = sorted(set(v) - set(names))
+                if unknown:
+                    raise ConfigError(f"unknown key(s) {', '.join(f'{key}.{k}' for k in unknown)}"
+                                      f"; allowed: {', '.join(names)}")
+                object.__setattr__(obj, f.name, cls(**v))
         else:
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise bad
@@ -95,6 +117,102 @@ def _check(section: str, obj: Any) -> None:
             ok = math.isfinite(v) and (v > lo if meta["lo_open"] else v >= lo) and v <= hi
             if not ok:
                 raise ConfigError(f"{key} = {v!r} is out of range; allowed: {_allowed(meta)}")
+
+
+class Section(Mapping):
+    """Base of the typed ``env.reward`` / ``env.camera`` sections: a frozen dataclass of an
+    envsim dataclass's fields that is also a read-only mapping of them."""
+
+    name: ClassVar[str] = ""  # "reward" | "camera": the key under [env]
+    target: ClassVar[type] = object  # the envsim dataclass it mirrors
+
+    def __post_init__(self) -> None:
+        _check_section(self)
+
+    def __getitem__(self, key: str) -> Any:
+        if not isinstance(key, str) or key not in self.__dataclass_fields__:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return (f.name for f in fields(self))
+
+    def __len__(self) -> int:
+        return len(fields(self))
+
+    def to_envsim(self) -> Any:
+        """The envsim dataclass these values make (``envsim.RewardConfig`` or ``CameraConfig``)."""
+        return self.target(**self)
+
+
+_SECTION_TARGETS = {"reward": "RewardConfig", "camera": "CameraConfig"}
+_section_classes: dict[str, type[Section]] = {}
+
+
+def section_class(name: str) -> type[Section]:
+    """The typed section class of ``env.<name>``, made from envsim's dataclass on first use
+    (envsim is imported then, not when this module is)."""
+    if name not in _section_classes:
+        import envsim
+
+        target = getattr(envsim, _SECTION_TARGETS[name])
+        hints = typing.get_type_hints(target)
+        specs = [(f.name, hints[f.name], field(default=f.default, metadata=f.metadata))
+                 for f in fields(target)]
+        cls_name = f"{name.capitalize()}Section"
+        cls = make_dataclass(cls_name, specs, bases=(Section,), frozen=True,
+                             namespace={"name": name, "target": target})
+        cls.__module__, cls.__qualname__ = __name__, cls_name  # picklable by reference
+        cls.__doc__ = (f"``env.{name}``: the fields of ``envsim.{target.__name__}``, type-checked "
+                       "here and range-checked by envsim.")
+        _section_classes[name] = cls
+    return _section_classes[name]
+
+
+def __getattr__(name: str) -> Any:
+    """``RewardSection`` and ``CameraSection``, made on first access (pickles find them)."""
+    for key in _SECTION_TARGETS:
+        if name == f"{key.capitalize()}Section":
+            return section_class(key)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _section_allowed(f: Any) -> str:
+    choices = f.metadata.get("choices")
+    return " | ".join(choices) if choices else f.type.__name__
+
+
+def _check_section(obj: Section) -> None:
+    """Type-check (int -> float where a float is wanted) every field of a typed env section,
+    then let envsim check ranges and cross-field rules; errors name ``env.<name>.KEY``."""
+    where = f"env.{obj.name}"
+    for f in fields(obj):
+        v, want = getattr(obj, f.name), f.type
+        number = isinstance(v, int | float) and not isinstance(v, bool)
+        if want is float:
+            ok = number
+        elif want is int:
+            ok = number and isinstance(v, int)
+        else:  # a str: envsim checks its choices
+            ok = isinstance(v, want)
+        if not ok:
+            raise ConfigError(f"{where}.{f.name} = {v!r} is invalid; allowed: "
+                              f"{_section_allowed(f)}")
+        if want is float:
+            object.__setattr__(obj, f.name, float(v))
+    try:
+        obj.to_envsim()
+    except (TypeError, ValueError) as e:  # envsim names "reward.KEY=..." / "camera ..."
+        text = str(e)
+        raise ConfigError(f"env.{text}" if text.startswith(obj.name) else f"{where}: {text}"
+                          ) from None
+
+
+def _section(name: str, help: str) -> Any:
+    """An ``[env.<name>]`` field holding a typed section, envsim's defaults unless set."""
+    meta = dict(help=help, kind="section", section=name, lo=None, hi=None, lo_open=False,
+                choices=None, optional=False)
+    return field(default_factory=lambda: section_class(name)(), metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -168,6 +286,11 @@ class RolloutConfig:
     inference: str = _f("onnxruntime", "what runs the actors' acting forward passes (the same "
                         "function; onnxruntime is faster per call at rollout batch sizes)",
                         "str", choices=("onnxruntime", "torch"))
+    hung_after_s: float | None = _f(600.0, "kill (Ray restarts it) an actor that answers no "
+                                    "collect call for this many seconds once it has started "
+                                    "(an actor Ray is still placing or constructing is waited "
+                                    "for); none never does", "float", lo=1.0, hi=86_400.0,
+                                    optional=True)
 
     def __post_init__(self) -> None:
         _check("rollout", self)
@@ -180,8 +303,9 @@ GOAL_INPUTS = ("goal", "waypoint")
 @dataclass(frozen=True)
 class EnvSection:
     """The scenario and the env overrides; :func:`build_env` maps these onto
-    ``envsim.EnvConfig`` (``reward`` onto ``envsim.RewardConfig``, ``camera`` onto
-    ``envsim.CameraConfig``) and names any key envsim rejects."""
+    ``envsim.EnvConfig`` and names any key envsim rejects. ``reward`` and ``camera`` are typed
+    sections of envsim's ``RewardConfig`` and ``CameraConfig`` fields (a table given for one
+    is checked field by field when the section is made)."""
 
     scenario: str = _f("square", "built-in scenario (square | circle | random), a scene family "
                        "(swap | bottleneck | corridor | crossing), a scene mix (generalist) or a "
@@ -193,8 +317,10 @@ class EnvSection:
     collision_ends: str = _f("episode", "a collision ends the episode for every robot of the "
                              "env (the paper) or only for the robot that collided",
                              "str", choices=COLLISION_ENDS)
-    reward: dict = _f({}, "envsim RewardConfig fields, e.g. progress_weight = 2.5", "table")
-    camera: dict = _f({}, "envsim CameraConfig fields, e.g. render_scale = 10", "table")
+    reward: Section = _section("reward", "the reward (envsim.RewardConfig), e.g. "
+                               "progress_weight = 2.5; unset keys keep envsim's defaults")
+    camera: Section = _section("camera", "the depth camera (envsim.CameraConfig), e.g. "
+                               "render_scale = 10; unset keys keep envsim's defaults")
     goal_input: str = _f("goal", "what the goal observation points at: the goal (the paper) or "
                          "the next waypoint of the shortest path round the static walls and "
                          "obstacles, as a global planner on a map gives a local policy (the "
@@ -213,9 +339,10 @@ class RunConfig:
     """Where the run writes, how long it runs, and on what."""
 
     run_dir: str = _f("", "run directory; empty = runs/<UTC timestamp>", "str")
-    total_steps: int = _f(500_000, "stop after this many trained agent-steps (the default "
-                          "preset learned the square in 420k, ~25 min on 2 cores)", "int",
-                          lo=1, hi=10**12)
+    total_steps: int = _f(500_000, "train at least this many agent-steps: training stops at "
+                          "the first update boundary at or after it, since updates are whole "
+                          "(ppo.update_agent_steps or more, in whole fragments), so a run may "
+                          "pass it by up to one update", "int", lo=1, hi=10**12)
     seed: int = _f(0, "seed of the learner and (offset per actor) of the envs", "int",
                    lo=0, hi=2**31 - 1)
     device: str = _f("auto", "learner device; auto = cuda if available", "str", choices=DEVICES)
@@ -223,12 +350,15 @@ class RunConfig:
                                lo=1, hi=10**7)
     keep_checkpoints: int = _f(5, "numbered checkpoints kept; 0 = keep all", "int",
                                lo=0, hi=10**7)
-    address: str | None = _f(None, "Ray address; 'none' = embedded local Ray, 'auto' or "
-                             "HOST:PORT joins a cluster", "str", optional=True)
-    mujoco_gl: str | None = _f(None, "MUJOCO_GL of the learner and the rollout actors; 'none' "
-                               "= the user's MUJOCO_GL, else envsim's choice (egl, or osmesa "
-                               "when no EGL library loads)", "str", choices=GL_BACKENDS,
-                               optional=True)
+    address: str | None = _f(None, "the Ray cluster to join: 'auto' = the one running on this "
+                             "machine (RAY_ADDRESS, else the latest `ray start`), HOST:PORT = "
+                             "that head's GCS; 'none' (the default) = a private local Ray, "
+                             "which never joins a Ray already running; the run prints which "
+                             "it joined", "str", optional=True)
+    mujoco_gl: str | None = _f(None, "MUJOCO_GL of the learner and the rollout actors: egl, "
+                               "osmesa, or 'none' = the user's MUJOCO_GL, else envsim's choice "
+                               "(egl, or osmesa when no EGL library loads)", "str",
+                               choices=GL_BACKENDS, optional=True)
     learner_threads: int = _f(0, "torch CPU threads of the learner; 0 = torch default", "int",
                               lo=0, hi=1024)
     eval_every: int = _f(0, "validate every N updates on eval_suite's validation seeds "
@@ -422,12 +552,7 @@ def preset(name: str) -> TrainConfig:
 def build_camera(env: EnvSection) -> Any:
     """The ``envsim.CameraConfig`` of an env section, alone: what a network's input needs,
     without resolving the scene (a policy's saved config may name a scene file that is gone)."""
-    import envsim
-
-    try:
-        return envsim.CameraConfig(**env.camera)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"env.camera = {env.camera!r}: {e}") from None
+    return env.camera.to_envsim()  # checked when the section was made
 
 
 def build_env(env: EnvSection) -> tuple[Any, Any]:
@@ -442,19 +567,7 @@ def build_env(env: EnvSection) -> tuple[Any, Any]:
     def wrap(where: str, e: Exception) -> ConfigError:
         return ConfigError(f"{where}: {e}")
 
-    from dataclasses import fields as dc_fields
-
-    for key, cls in (("camera", envsim.CameraConfig), ("reward", envsim.RewardConfig)):
-        allowed = [f.name for f in dc_fields(cls)]
-        unknown = sorted(set(getattr(env, key)) - set(allowed))
-        if unknown:
-            raise ConfigError(f"unknown key(s) {', '.join(f'env.{key}.{k}' for k in unknown)}; "
-                              f"allowed: {', '.join(allowed)}")
-    camera = build_camera(env)
-    try:
-        reward = envsim.RewardConfig(**env.reward)
-    except (TypeError, ValueError) as e:
-        raise wrap(f"env.reward = {env.reward!r}", e) from None
+    camera, reward = build_camera(env), env.reward.to_envsim()
     try:
         cfg = envsim.EnvConfig(camera=camera, reward=reward, max_steps=env.max_steps,
                                collision_ends=env.collision_ends, goal_input=env.goal_input)
@@ -500,7 +613,7 @@ def apply(cfg: TrainConfig, raw: Mapping[str, Any], source: str = "<overrides>")
         for k, v in values.items():
             if isinstance(v, _Whole):
                 v = dict(v)
-            elif known[k].metadata["kind"] == "table" and isinstance(v, Mapping):
+            elif known[k].metadata["kind"] in ("table", "section") and isinstance(v, Mapping):
                 v = {**getattr(section, k), **v}
             new[k] = v
         try:
@@ -641,8 +754,30 @@ def policy_options(ppo: PPOConfig) -> dict[str, Any]:
             "encoder": ppo.encoder, "frame_features": ppo.frame_features}
 
 
+_SECTION_CLASSES = {"ppo": PPOConfig, "rollout": RolloutConfig, "env": EnvSection,
+                    "run": RunConfig}
+
+
 def help_text(section: str, key: str) -> str:
-    """The help of a field with its allowed values (used by ``--help``)."""
-    cls = {"ppo": PPOConfig, "rollout": RolloutConfig, "env": EnvSection, "run": RunConfig}
-    f = {f.name: f for f in fields(cls[section])}[key]
+    """The help of a field with its allowed values (used by ``--help``); ``section`` is a
+    config section or ``env.reward`` / ``env.camera``."""
+    if section.startswith("env."):
+        f = {f.name: f for f in fields(section_class(section[4:]))}[key]
+        return f"{f.metadata['help']} ({_section_allowed(f)}; envsim checks the range)"
+    f = {f.name: f for f in fields(_SECTION_CLASSES[section])}[key]
     return f"{f.metadata['help']} ({_allowed(f.metadata)})"
+
+
+def all_keys() -> list[tuple[str, str]]:
+    """``(SECTION.KEY, help)`` of every config key, ``env.reward.*`` and ``env.camera.*``
+    included (``--list-keys``)."""
+    out = []
+    for name, cls in _SECTION_CLASSES.items():
+        for f in fields(cls):
+            if f.metadata["kind"] == "section":
+                sub = f"env.{f.name}"
+                out += [(f"{sub}.{g.name}", help_text(sub, g.name))
+                        for g in fields(section_class(f.name))]
+            else:
+                out.append((f"{name}.{f.name}", help_text(name, f.name)))
+    return out

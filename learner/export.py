@@ -2,10 +2,10 @@
 
     python -m learner.export runs/<name> policies/default.pt      # newest good checkpoint
     python -m learner.export runs/<name>/checkpoints/ckpt_000120.pt out.pt
-    python -m learner.export policies/square_v1.pt --onnx square_v1.onnx   # for the robot
+    python -m learner.export policies/default.pt --onnx default.onnx       # for the robot
 
 The exported file is a regular checkpoint (same format, loads with
-``torch.load(weights_only=True)`` and with ``python -m learner.evaluate --policy FILE``) that
+``torch.load(weights_only=True)`` and with ``python -m evaluation --policy FILE``) that
 keeps only the policy weights, the update number, the training counters and the resolved
 config: no optimizer state, no episode log, so it is about a third of a training checkpoint.
 It cannot be resumed from.
@@ -59,10 +59,10 @@ def slim_state(state: dict[str, Any]) -> dict[str, Any]:
 def export(src: str | Path, out: str | Path) -> Path:
     """Write the slim checkpoint of ``src`` (a run dir or a checkpoint file) to ``out``; the
     weights must load into the network of the checkpoint's own config (CheckpointError)."""
-    from learner import evaluate as E
+    from evaluation.core import load_policy
 
     state, path = ckpt.load_path(src)
-    E.load_policy(path)  # the same checks evaluation makes: config, architecture, weights
+    load_policy(path)  # the same checks evaluation makes: config, architecture, weights
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt.atomic_save(slim_state(state), out)
@@ -70,16 +70,16 @@ def export(src: str | Path, out: str | Path) -> Path:
 
 
 def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
-    """The observation contract of a loaded policy (``learner.evaluate.Policy`` of a
+    """The observation contract of a loaded policy (:class:`evaluation.core.Policy` of a
     checkpoint): its training camera, ranges, history, scaling, action box and source."""
     import torch
 
     from actors import policy as P
     from envsim import constants as EC
-    from learner import evaluate as E
+    from evaluation.core import eval_env_config
     from runtime import contract as RC
 
-    env = E._env_config(pol.train_config, max_steps=1)
+    env = eval_env_config(pol.train_config, max_steps=1)
     cam, net = env.camera, pol.net
     source = Path(source)
     digest = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else ""
@@ -131,10 +131,11 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
     import onnx
     import torch
 
-    from learner import evaluate as E
+    from evaluation.core import load_policy
+    from learner import config as C
     from runtime import contract as RC
 
-    pol = E.load_policy(src)
+    pol = load_policy(src)
     net = pol.net.eval()
     contract = onnx_contract(pol, src)
     RC.Contract.from_dict(contract, str(out))  # what the runtime will read, before exporting
@@ -181,7 +182,7 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
             q.setLevel(lvl)
     model = program.model_proto
     del model.metadata_props[:]
-    config_toml = E.C.dumps(pol.train_config) if pol.train_config is not None else ""
+    config_toml = C.dumps(pol.train_config) if pol.train_config is not None else ""
     for k, v in ((RC.KEY_FORMAT, RC.FORMAT), (RC.KEY_CONTRACT, json.dumps(contract)),
                  (RC.KEY_CONFIG, config_toml)):
         model.metadata_props.add(key=k, value=v)

@@ -52,6 +52,10 @@ class Learner:
         # Depth on the device as int32 millimetres, converted to metres per minibatch (True),
         # or converted once per update to float32 (False). See BENCHMARKS.md, CPU tuning.
         self.depth_mm_on_device = False
+        # Reused from update to update (the frames in metres, each minibatch's gather), so an
+        # update does not allocate, and fault in, its largest tensors afresh.
+        self._frames_buf: torch.Tensor | None = None
+        self._gather_buf: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ weights
 
@@ -165,14 +169,37 @@ class Learner:
             return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
 
         adv = torch.from_numpy(s.advantages).to(dev)
-        frames = (t(s.frames_mm.astype(np.int32)) if self.depth_mm_on_device
-                  else t(envsim.depth_mm_to_m(s.frames_mm)))
+        if self.depth_mm_on_device:
+            frames = t(s.frames_mm.astype(np.int32))
+        elif dev.type == "cpu":
+            frames = self._frames_metres(s.frames_mm)
+        else:
+            frames = t(envsim.depth_mm_to_m(s.frames_mm))
         return {
             "frames_m": frames,
             "history_index": t(s.history_index),
             "velocity": t(s.velocity), "goal": t(s.goal), "action": t(s.action),
             "logp": t(s.logp), "advantages": adv, "returns": t(s.returns),
         }
+
+    def _frames_metres(self, frames_mm: np.ndarray) -> torch.Tensor:
+        """``envsim.depth_mm_to_m(frames_mm)``, written into the reused CPU buffer."""
+        import envsim
+
+        self._frames_buf = _reserve(self._frames_buf, frames_mm.shape, self.device)
+        out = self._frames_buf[:len(frames_mm)]
+        # the same float32 cast and division as envsim.depth_mm_to_m, bit for bit
+        np.divide(frames_mm, envsim.depth.MM_PER_M, out=out.numpy(), dtype=np.float32)
+        return out
+
+    def _gather(self, frames: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``frames[rows]`` (no gradient flows into ``frames``) into the reused buffer; it is
+        overwritten by the next minibatch, after this one's backward pass."""
+        if frames.requires_grad or frames.device.type != "cpu":
+            return frames[rows]
+        self._gather_buf = _reserve(self._gather_buf, (len(rows), *frames.shape[1:]),
+                                    frames.device, frames.dtype)
+        return torch.index_select(frames, 0, rows, out=self._gather_buf[:len(rows)])
 
     def evaluate_rows(self, d: dict[str, torch.Tensor], mb: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
@@ -187,7 +214,7 @@ class Learner:
         # Each distinct frame of the minibatch is encoded once; its features are shared by
         # every sample whose history holds it (and its gradient accumulates there).
         frames, inverse = torch.unique(index, return_inverse=True)
-        feats = self.net.encode_frames(_metres(d["frames_m"][frames]))[inverse]
+        feats = self.net.encode_frames(_metres(self._gather(d["frames_m"], frames)))[inverse]
         logp, ent, value = self.net.evaluate_actions(
             None, d["velocity"][mb], d["goal"][mb], d["action"][mb], frame_features=feats)
         return logp, ent, value, len(frames) / len(mb)
@@ -256,6 +283,17 @@ class Learner:
         self.generator.set_state(state["generator"])
         self.version = int(state["version"])
         self.agent_steps = int(state["agent_steps"])
+
+
+def _reserve(buf: torch.Tensor | None, shape: tuple[int, ...], device: torch.device,
+             dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``buf`` when it holds ``shape`` rows of the same row shape and dtype, else a new
+    buffer with a quarter more rows than asked (updates vary a little in size)."""
+    n, row = shape[0], tuple(shape[1:])
+    if (buf is not None and buf.shape[0] >= n and tuple(buf.shape[1:]) == row
+            and buf.dtype == dtype):
+        return buf
+    return torch.empty((n + n // 4 + 1, *row), dtype=dtype, device=device)
 
 
 def _metres(frames: torch.Tensor) -> torch.Tensor:

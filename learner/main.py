@@ -2,8 +2,9 @@
 
 Everything is validated before Ray starts: the config layers (``--preset < --config FILE <
 flags``), the env settings (by envsim itself), the device and the run directory. Then it
-starts an embedded local Ray (no ``--address``) or joins a cluster (``--address auto`` or
-``HOST:PORT``), launches the rollout actors and runs :class:`learner.trainer.Trainer`.
+starts a private local Ray (no ``--address``: never one already running, whatever
+``RAY_ADDRESS`` says) or joins the cluster ``--address`` names (``auto`` or ``HOST:PORT``),
+launches the rollout actors and runs :class:`learner.trainer.Trainer`.
 ``--actors 0`` runs one in-process worker and no Ray at all (tests, debugging, profiling).
 
 Examples::
@@ -70,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "progress_weight=2 (repeatable; applied after the other flags)")
     g.add_argument("--print-config", action="store_true",
                    help="print the resolved config as TOML and exit without training")
+    g.add_argument("--list-keys", action="store_true",
+                   help="print every config key (env.reward.* and env.camera.* included) with "
+                        "its help and allowed values, and exit")
     g = p.add_argument_group("collection")
     g.add_argument("--actors", type=int, help=h("rollout", "actors"))
     g.add_argument("--envs-per-actor", type=int, help=h("rollout", "envs_per_actor"))
@@ -90,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--checkpoint-every", type=int, help=h("run", "checkpoint_every"))
     g.add_argument("--quiet", action="store_true", help="no progress output")
     g = p.add_argument_group("cluster")
-    g.add_argument("--address", help=h("run", "address"))
-    g.add_argument("--mujoco-gl", choices=C.GL_BACKENDS, help=h("run", "mujoco_gl"))
+    g.add_argument("--address", metavar="auto|HOST:PORT", help=h("run", "address"))
+    g.add_argument("--mujoco-gl", choices=(*C.GL_BACKENDS, C.NONE), help=h("run", "mujoco_gl"))
     return p
 
 
@@ -104,6 +108,7 @@ def resolve_args(args: argparse.Namespace) -> C.TrainConfig:
             overrides.setdefault(section, {})[key] = v
     for item in args.set:
         overrides = C.merge(overrides, C.parse_assignment(item))
+    _early_mujoco_gl(args, overrides)
     if args.resume:
         if args.preset is not None:
             raise C.ConfigError("--preset cannot be combined with --resume: a resumed run "
@@ -120,6 +125,22 @@ def resolve_args(args: argparse.Namespace) -> C.TrainConfig:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
         cfg = C.apply(cfg, {"run": {"run_dir": str(Path("runs") / stamp)}})
     return cfg
+
+
+def _early_mujoco_gl(args: argparse.Namespace, overrides: dict[str, Any]) -> None:
+    """Set ``MUJOCO_GL`` from the layer that names ``run.mujoco_gl`` before the config is
+    built: building its env section imports envsim, and MuJoCo binds its GL backend then."""
+    layers = [overrides]
+    if args.config is not None:
+        layers.append(C.load_toml(args.config))
+    if args.resume and args.run_dir and (Path(args.run_dir) / "config.toml").is_file():
+        layers.append(C.load_toml(Path(args.run_dir) / "config.toml"))
+    for raw in layers:
+        run = raw.get("run")
+        if isinstance(run, dict) and "mujoco_gl" in run:
+            if run["mujoco_gl"] in C.GL_BACKENDS:  # anything else is refused by the config
+                os.environ["MUJOCO_GL"] = run["mujoco_gl"]
+            return
 
 
 def check_run_dir(cfg: C.TrainConfig, resume: bool) -> dict[str, Any] | None:
@@ -146,6 +167,10 @@ def validate(argv: list[str] | None = None):
     Returns ``(args, cfg, env_config, scenario_spec, device, resume_state, init)``, ``init``
     the checked ``(weights, path)`` of ``run.init_from`` for a new run, else None."""
     args = build_parser().parse_args(argv)
+    if args.list_keys:
+        for key, text in C.all_keys():
+            print(f"{key}\n    {text}")
+        raise SystemExit(0)
     cfg = resolve_args(args)
     if cfg.rollout.sync and cfg.rollout.inflight_per_actor != 1:
         raise C.ConfigError("rollout.inflight_per_actor must be 1 with rollout.sync = true "
@@ -154,8 +179,8 @@ def validate(argv: list[str] | None = None):
         os.environ["MUJOCO_GL"] = cfg.run.mujoco_gl  # (before envsim imports mujoco)
     env_cfg, spec = C.build_env(cfg.env)
     if cfg.run.eval_every:
-        from learner.evaluate import EvaluationError
-        from learner.suite import load_suite
+        from evaluation.core import EvaluationError
+        from evaluation.suite import load_suite
 
         try:
             load_suite(cfg.run.eval_suite)
@@ -276,13 +301,24 @@ def lr_schedule_change(saved: C.TrainConfig, cfg: C.TrainConfig,
 
 
 def _start_ray(cfg: C.TrainConfig) -> Any:
+    """A private local Ray when ``run.address`` is unset (``address="local"``: Ray then joins
+    no running cluster, not even the one ``RAY_ADDRESS`` names), else the cluster it names;
+    says on stderr which one it is."""
     import ray
 
     if cfg.run.address is None:
-        ray.init(num_cpus=max(1, cfg.rollout.actors), include_dashboard=False,
-                 log_to_driver=True, configure_logging=True, logging_level="WARNING")
+        info = ray.init(address="local", num_cpus=max(1, cfg.rollout.actors),
+                        include_dashboard=False, log_to_driver=True, configure_logging=True,
+                        logging_level="WARNING")
+        print(f"[ray] started a private local Ray ({max(1, cfg.rollout.actors)} CPUs, GCS "
+              f"{info.address_info['gcs_address']}); --address auto or HOST:PORT joins a "
+              "cluster instead", file=sys.stderr)
     else:
-        ray.init(address=cfg.run.address, logging_level="WARNING")
+        info = ray.init(address=cfg.run.address, logging_level="WARNING")
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        cpus = ray.cluster_resources().get("CPU", 0)
+        print(f"[ray] joined the cluster at {info.address_info['gcs_address']} (--address "
+              f"{cfg.run.address}): {len(nodes)} nodes, {cpus:g} CPUs", file=sys.stderr)
     return ray
 
 
@@ -291,10 +327,11 @@ def actor_env_vars(cfg: C.TrainConfig) -> dict[str, str]:
     root = str(Path(__file__).resolve().parent.parent)
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
     import envsim  # noqa: F401  (has chosen MUJOCO_GL when neither the user nor cfg did)
+    from actors.memory import allocator_env
 
     gl = cfg.run.mujoco_gl or os.environ.get("MUJOCO_GL") or "egl"
     return {"MUJOCO_GL": gl, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-            "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
+            "MKL_NUM_THREADS": "1", "PYTHONPATH": path, **allocator_env()}
 
 
 NARROW_VIEW_DEG = 60.0
@@ -323,6 +360,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.print_config:
         print(C.dumps(cfg), end="")
         return 0
+
+    from actors.memory import tune_allocator
+
+    tune_allocator()  # before the first large allocation; DEPTHSWARM_MALLOC=off skips it
 
     import torch
 
@@ -361,7 +402,8 @@ def main(argv: list[str] | None = None) -> int:
         collector: Any = SerialCollector(lambda i: RolloutWorker(**worker_kwargs(i)))
     else:
         ray = _start_ray(cfg)
-        collector = RayCollector(r.actors, worker_kwargs, actor_env_vars(cfg))
+        collector = RayCollector(r.actors, worker_kwargs, actor_env_vars(cfg),
+                                 hung_after_s=r.hung_after_s)
     done_steps = int(state["learner"]["agent_steps"]) if state is not None else 0
     display = Display(cfg.run.total_steps, done_steps, enabled=not args.quiet)
     arena = getattr(spec, "max_arena_side_m", None) or spec.arena_side_m

@@ -107,6 +107,7 @@ def plot_trajectories(batches: list, out: Path, arena_side_m: float) -> None:
 
 
 def plot_curves(rows: list[dict], out: Path) -> None:
+    rows = [r for r in rows if not r.get("eval_only")]  # training numbers only
     fig = Figure(figsize=(10, 6))
     axes = fig.subplots(2, 2)
     x = [r["agent_steps"] for r in rows]

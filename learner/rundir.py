@@ -1,7 +1,8 @@
 """The run directory (DESIGN.md, contract)::
 
     <run_dir>/config.toml     the resolved TrainConfig (learner.config.save / load)
-    <run_dir>/metrics.jsonl   one JSON object per update (REQUIRED_METRICS at least)
+    <run_dir>/metrics.jsonl   one JSON object per update (REQUIRED_METRICS at least), and
+                              one eval_only row for a validation taken at the end
     <run_dir>/actors.json     each actor's id, Ray node id and restarts
     <run_dir>/checkpoints/    latest.pt and numbered ckpt_000010.pt (learner.checkpoint)
     <run_dir>/tb/             TensorBoard event files (the same numbers as metrics.jsonl)
@@ -28,6 +29,9 @@ REQUIRED_METRICS = (
     "episode_length_mean", "success_rate", "collision_rate", "policy_lag_mean",
     "batch_bytes_per_agent_step", "bad_batches", "actor_restarts", "wall_s",
 )
+# A row with ``eval_only`` set carries a validation that finished after the last update's row
+# (taken at the end of a run): the update it follows, and its ``eval/*`` numbers.
+EVAL_ONLY_METRICS = ("update", "agent_steps", "wall_s")
 
 
 def _jsonable(v: Any) -> Any:
@@ -79,7 +83,8 @@ class RunDir:
 
     def log(self, row: Mapping[str, Any]) -> None:
         """Append ``row`` to metrics.jsonl and its numbers to TensorBoard (step = update)."""
-        missing = [k for k in REQUIRED_METRICS if k not in row]
+        required = EVAL_ONLY_METRICS if row.get("eval_only") else REQUIRED_METRICS
+        missing = [k for k in required if k not in row]
         if missing:
             raise ValueError(f"metrics row lacks {missing}")
         clean = {k: _jsonable(v) for k, v in row.items()}

@@ -92,15 +92,18 @@ def flatten(batches: list, gamma: float, lam: float | None,
     """Concatenate ``batches`` (decoded, validated) into one :class:`Samples`."""
     if not batches:
         raise ValueError("flatten() needs at least one batch")
-    frames, index, adv, ret, version = [], [], [], [], []
+    index, adv, ret, version = [], [], [], []
+    h, w = batches[0].height, batches[0].width
+    # every batch's frames, then its context frames, written once into the one table
+    sizes = [b.n_rows + b.context_mm.size // (h * w) for b in batches]
+    frames = np.empty((sum(sizes), h, w), np.uint16)
     offset = 0
-    for b in batches:
+    for b, size in zip(batches, sizes, strict=True):
         src, from_context = history_index(b)
-        h, w = b.height, b.width
-        table = np.concatenate([b.depth_mm, b.context_mm.reshape(-1, h, w)])
+        frames[offset:offset + b.n_rows] = b.depth_mm
+        frames[offset + b.n_rows:offset + size] = b.context_mm.reshape(-1, h, w)
         index.append(offset + np.where(from_context, b.n_rows + src, src))
-        frames.append(table)
-        offset += len(table)
+        offset += size
         a, r = advantages_and_returns(b, gamma, lam, reward_scale)
         adv.append(a)
         ret.append(r)
@@ -110,7 +113,7 @@ def flatten(batches: list, gamma: float, lam: float | None,
         return np.concatenate([getattr(b, name) for b in batches])
 
     return Samples(
-        frames_mm=np.concatenate(frames), history_index=np.concatenate(index),
+        frames_mm=frames, history_index=np.concatenate(index),
         velocity=cat("velocity"), goal=cat("goal"), action=cat("action"), logp=cat("logp"),
         value=cat("value"), advantages=np.concatenate(adv), returns=np.concatenate(ret),
         policy_version=np.concatenate(version))

@@ -4,7 +4,8 @@ It moves bytes from a collector (Ray actors or one in-process worker) into the l
 learner's weights back out, and keeps the books: decoding (a ``BatchFormatError`` drops the
 batch and counts it in ``bad_batches``), policy lag (a batch more than ``max_policy_lag``
 versions behind is dropped and counted in ``stale_batches``), actor deaths (counted in
-``actor_restarts``; the actor gets the latest weights again), metrics, checkpoints and plots.
+``actor_restarts``; the actor gets the latest weights again), results lost on a live actor
+(``lost_calls``; collected again), metrics, checkpoints and plots.
 
 Two schedules:
 
@@ -13,6 +14,12 @@ Two schedules:
   batch completed the buffer is resubmitted after the update, with the new weights;
 - synchronous (``sync``): each round, every actor collects once with the same version; rounds
   repeat until the buffer is full, then one update (exactly on-policy, Algorithm 1).
+
+A stop request (SIGTERM, Ctrl-C) ends the run after the update in progress: the signal
+handler only sets a flag, which the wait for batches looks at every ``STOP_POLL_S``; a stop
+while the loop waits or decodes checkpoints the last update at once, a stop during an update
+checkpoints at its end, and neither waits for a validation. In ``sync`` mode the round in
+progress is abandoned and its partial buffer is not trained on.
 """
 
 from __future__ import annotations
@@ -25,10 +32,12 @@ import numpy as np
 import torch
 
 from actors import BatchFormatError, TrajectoryBatch
+from actors.batch import depth_mm_range
+from actors.memory import ProcessCounters
 from learner import checkpoint as ckpt
 from learner import config as C
 from learner import ppo
-from learner.collect import DIED, ERROR, Result
+from learner.collect import DIED, ERROR, LOST, Result
 from learner.display import Display
 from learner.episodes import EpisodeLog
 from learner.learner import Learner
@@ -37,8 +46,11 @@ from learner.rundir import RunDir
 from learner.validation import Validator
 
 MAX_CONSECUTIVE_FAILURES = 5  # per actor, calls that raised (not deaths) before we give up
+FINAL_EVAL_WAIT_S = 900.0  # the last update waits this long for its validation (not on stop)
+STOP_POLL_S = 0.5  # the wait for a batch looks at the stop flag this often
 COUNTERS = ("update", "batches", "bad_batches", "stale_batches", "actor_restarts",
-            "actor_errors", "wire_bytes", "wire_rows", "episodes", "skipped_updates")
+            "actor_errors", "lost_calls", "wire_bytes", "wire_rows", "episodes",
+            "skipped_updates")
 
 
 class Trainer:
@@ -70,6 +82,7 @@ class Trainer:
         self._wall_base = 0.0
         self._t_last = self._t0
         self._times = dict.fromkeys(("wait_s", "decode_s", "update_s", "publish_s"), 0.0)
+        self._proc = ProcessCounters()  # the learner process's CPU split and page faults
         self._last_ckpt = -1
         self.stop_requested = False
         self.curriculum = curriculum  # an envsim.Curriculum, or None
@@ -77,6 +90,10 @@ class Trainer:
         self._last_eval_success: float | None = None
         self.validator = validator
         self._skip_reason: str | None = None
+        cam = C.build_camera(cfg.env)  # depth a batch may carry: what this sensor writes
+        self._depth_mm = depth_mm_range(cam.min_range_m, cam.max_range_m)
+        self._stop_signal: int | None = None
+        self._stop_said = False  # the stop message was shown
 
     # ------------------------------------------------------------------ state
 
@@ -125,11 +142,42 @@ class Trainer:
                 "wall_s": self._wall_now(), **{k: self.counters[k] for k in COUNTERS}}
 
     def request_stop(self, signum: int | None = None, _frame: object = None) -> None:
-        """Stop after the update in progress (SIGTERM/SIGINT handler): checkpoint, plots, exit."""
+        """Stop after the update in progress (SIGTERM/SIGINT handler): checkpoint, plots, exit.
+        It only sets a flag (no I/O where the signal interrupted the main thread); the wait
+        for batches sees it within ``STOP_POLL_S`` and checkpoints the last update, so a
+        SIGKILL after a scheduler's grace period loses at most the update in progress."""
         if not self.stop_requested:
-            self.display.message(f"[stop] signal {signum}: finishing the current update, then "
-                                 "checkpointing; --resume continues from there")
+            self._stop_signal = signum
         self.stop_requested = True
+
+    def _on_stop(self) -> None:
+        """A stop was requested: say so once, and checkpoint the last update if it has none."""
+        if not self._stop_said:
+            self._stop_said = True
+            self.display.message(f"[stop] signal {self._stop_signal}: finishing the current "
+                                 "update, then checkpointing; --resume continues from there")
+        if self._needs_checkpoint():
+            self.checkpoint()
+            self.display.message(f"[stop] checkpoint of update {self.counters['update']} "
+                                 "written")
+
+    def _needs_checkpoint(self) -> bool:
+        return (self._last_ckpt != self.counters["update"]
+                or not ckpt.numbered(self.run.checkpoints))
+
+    def _wait(self, give_up_on_stop: bool = False) -> Result | None:
+        """The collector's next result, waited for in slices of ``STOP_POLL_S`` so a stop
+        request checkpoints the last update at once; with ``give_up_on_stop`` None then."""
+        t0 = time.perf_counter()
+        while True:
+            if self.stop_requested:
+                self._on_stop()
+                if give_up_on_stop:
+                    return None
+            res = self.collector.wait(timeout_s=STOP_POLL_S)
+            if res is not None:
+                res.wait_s = time.perf_counter() - t0  # every slice, not the last one's
+                return res
 
     def _done(self) -> bool:
         return self.stop_requested or self.learner.agent_steps >= self.cfg.run.total_steps
@@ -141,7 +189,7 @@ class Trainer:
                 self.collector.submit(i)
         buffer: list[TrajectoryBatch] = []
         while not self._done():
-            res = self.collector.wait()
+            res = self._wait()
             batch = self._accept(res)
             if batch is not None:
                 buffer.append(batch)
@@ -160,10 +208,13 @@ class Trainer:
                 for i in range(n):
                     self.collector.submit(i)
                 for _ in range(n):
-                    batch = self._accept(self.collector.wait())
+                    res = self._wait(give_up_on_stop=True)
+                    if res is None:  # a stop: the rest of the round is not waited for
+                        break
+                    batch = self._accept(res)
                     if batch is not None:
                         buffer.append(batch)
-            if buffer:
+            if buffer and not self.stop_requested:  # a partial buffer is not trained on
                 self._update(buffer)
 
     # ------------------------------------------------------------------ one result
@@ -187,10 +238,16 @@ class Trainer:
                     f"row; last error: {res.error}") from res.error
             self.display.message(f"[warn] actor {res.actor} collect failed: {res.error}")
             return None
+        if res.kind == LOST:
+            c["lost_calls"] += 1
+            self.display.message(f"[warn] a result of actor {res.actor} was lost "
+                                 f"({type(res.error).__name__}); the actor is alive and "
+                                 "collects again")
+            return None
         self.failures[res.actor] = 0
         t0 = time.perf_counter()
         try:
-            batch = TrajectoryBatch.from_bytes(res.payload)
+            batch = TrajectoryBatch.from_bytes(res.payload, depth_mm_range=self._depth_mm)
         except BatchFormatError as e:
             c["bad_batches"] += 1
             self.display.message(f"[warn] dropped a bad batch from actor {res.actor}: {e}")
@@ -205,9 +262,11 @@ class Trainer:
         lag = self.learner.version - batch.policy_version
         if batch.policy_version < 0:
             # Weights go out before every actor's first collect, so version -1 means the
-            # process was restarted between calls (a SIGKILL while idle: no call failed).
-            c["actor_restarts"] += 1
-            self.collector.mark_restarted(res.actor)
+            # process was restarted between calls (a SIGKILL while idle: no call failed);
+            # counted unless it is a restart counted already (the death being recovered
+            # from, or a call queued before the last restart counted).
+            if not res.before_restart and self.collector.mark_restarted(res.actor):
+                c["actor_restarts"] += 1
             self.display.message(f"[warn] actor {res.actor} came back with fresh weights (it "
                                  "was restarted between calls); sending the latest again")
             self.run.write_actors(self.collector.info(), self.collector.mode)
@@ -283,12 +342,14 @@ class Trainer:
             "stale_batches": c["stale_batches"],
             "actor_restarts": c["actor_restarts"],
             "actor_errors": c["actor_errors"],
+            "lost_calls": c["lost_calls"],
             "skipped_updates": c["skipped_updates"],
             **({"skipped_reason": self._skip_reason} if self._skip_reason else {}),
             "wall_s": self._wall_now(),
             **m,
             **{f"time/{k}": v for k, v in self._times.items()},
             **self._actor_timing(),
+            **self._proc.delta(),
         }
         if self.validator is not None:
             row.update(self._validation(c["update"]))
@@ -297,7 +358,10 @@ class Trainer:
         self._t_last = now
         self.run.log(row)
         self.display.update(row)
-        if c["update"] % self.cfg.run.checkpoint_every == 0:
+        # A stop request checkpoints at this boundary, whatever checkpoint_every says.
+        if self.stop_requested:
+            self._on_stop()
+        elif c["update"] % self.cfg.run.checkpoint_every == 0:
             self.checkpoint()
 
     def _actor_timing(self) -> dict[str, float]:
@@ -337,24 +401,35 @@ class Trainer:
         of a run (of at least ``eval_every`` updates) is always validated and waited for, so
         its row holds the final numbers."""
         v = self.validator
-        # (a stop signal skips it: whoever sends SIGTERM wants the run to end now; so does a
-        # run shorter than one validation interval, e.g. a smoke run)
-        final = (self.learner.agent_steps >= self.cfg.run.total_steps
+        # (a stop signal skips it, before or during the wait: whoever sends SIGTERM wants the
+        # run to end now; so does a run shorter than one validation interval, e.g. a smoke run)
+        final = (not self.stop_requested
+                 and self.learner.agent_steps >= self.cfg.run.total_steps
                  and update >= v.every)
-        out = v.poll(wait_s=900.0 if final else 0.0)
-        if v.due(update) or final:
+        stop = self._stopping
+        out = v.poll(wait_s=FINAL_EVAL_WAIT_S if final else 0.0, stop=stop)
+        if (v.due(update) or final) and not self.stop_requested:
             # A copy: the live optimiser and (on CPU) net tensors change while it runs.
             out.update(v.submit(update, self.learner.weights()[0],
                                 copy.deepcopy(self.state_dict())))
             if final:
-                out.update(v.poll(wait_s=900.0))
+                out.update(v.poll(wait_s=FINAL_EVAL_WAIT_S, stop=stop))
+        self._report_eval(out)
+        return out
+
+    def _stopping(self) -> bool:
+        return self.stop_requested
+
+    def _report_eval(self, out: dict[str, Any]) -> None:
         if "eval/success_rate" in out:
             self._last_eval_success = out["eval/success_rate"]
             self.display.message(
                 f"[eval] update {int(out['eval/update'])}: success {out['eval/success_rate']:.3f}"
                 f", collisions {out['eval/collision_rate']:.3f}, score {out['eval/score']:.3f}"
                 + (" (best)" if out.get("eval/best") else ""))
-        return out
+        elif "eval/error" in out:
+            self.display.message(f"[warn] validation of update {int(out['eval/failed_update'])}"
+                                 f" failed: {out['eval/error']}")
 
     def _advance_stage(self, row: dict[str, Any]) -> None:
         """Move to the next curriculum stage when this one's condition holds; the success
@@ -379,8 +454,27 @@ class Trainer:
         self._last_ckpt = self.counters["update"]
 
     def finish(self) -> None:
-        """Final checkpoint (if the last update has none), actors.json with stats, plots."""
-        if self._last_ckpt != self.counters["update"] or not ckpt.numbered(self.run.checkpoints):
+        """A validation that finished since the last update (best.pt and an eval-only
+        metrics row), the final checkpoint (if the last update has none), actors.json with
+        stats, plots."""
+        v, scored = self.validator, False
+        if v is not None:
+            try:
+                out = v.poll(wait_s=0.0)
+                scored = "eval/score" in out  # the checkpoint then carries its best score
+                self._report_eval(out)
+                if out:
+                    self.run.log({"update": self.counters["update"], "eval_only": 1,
+                                  "agent_steps": self.learner.agent_steps,
+                                  "wall_s": self._wall_now(), **out})
+            except Exception as e:  # never lose the checkpoint over a validation
+                self.display.message(f"[warn] could not read the validation result: {e}")
+            dropped = v.cancel()
+            if dropped is not None:
+                self.display.message(
+                    f"[warn] the validation of update {dropped} was still running at the end "
+                    f"and is dropped; best.pt keeps the best score so far ({v.best_score:.3f})")
+        if scored or self._needs_checkpoint():
             self.checkpoint()
         try:
             self.run.write_actors(self.collector.info(with_stats=True), self.collector.mode)

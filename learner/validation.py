@@ -2,7 +2,7 @@
 
 Every ``run.eval_every`` updates the trainer snapshots its weights (and the whole checkpoint
 state) and a :class:`Validator` scores them deterministically with
-:func:`learner.suite.run_suite` on ``run.eval_suite``'s *validation* seeds (the reported
+:func:`evaluation.suite.run_suite` on ``run.eval_suite``'s *validation* seeds (the reported
 results use its *test* seeds, so checkpoint selection never sees them). With Ray the
 evaluation is a Ray task beside the actors (``num_cpus=0``: it shares the cores, but the
 learner and the actors never wait for it); at most one runs at a time, and a due validation
@@ -12,12 +12,16 @@ is skipped (counted in ``eval/skipped``) while one is still running. Serially (`
 When a result arrives its numbers go into that update's metrics row as ``eval/*``
 (``eval/update`` is the update that was scored, ``eval/score`` the mean success over the
 suite's scenes) and, when ``eval/score`` is the best so far, the snapshot is written to
-``checkpoints/best.pt`` (an ordinary checkpoint: ``learner.evaluate --policy`` and
-``learner.export`` read it).
+``checkpoints/best.pt`` (an ordinary checkpoint: ``python -m evaluation --policy`` and
+``learner.export`` read it). A resumed run keeps ``best.pt``'s score as the bar when it is
+better than its checkpoint's (a validation may have finished after that checkpoint). At the
+end of a run a finished validation is still taken; one still running is cancelled and said so.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +36,12 @@ def validate(weights: dict, config_toml: str, suite: str, episodes: int | None,
     validation seeds; flat ``eval/*`` numbers."""
     import envsim  # noqa: F401  (picks the GL backend before MuJoCo loads)
     from actors import PolicyConfig, load_numpy_state_dict
+    from evaluation.core import Policy, eval_env_config
+    from evaluation.suite import run_suite
     from learner import config as C
-    from learner.evaluate import Policy, _env_config
-    from learner.suite import run_suite
 
     cfg = C.loads(config_toml)
-    camera = _env_config(cfg, max_steps=1).camera
+    camera = eval_env_config(cfg, max_steps=1).camera
     net = PolicyConfig(**C.policy_options(cfg.ppo)).build(camera.spec)
     load_numpy_state_dict(net, weights)
     net.eval()
@@ -103,14 +107,23 @@ class Validator:
         self._pending = (ref, update, state)
         return {}
 
-    def poll(self, wait_s: float = 0.0) -> dict[str, float]:
-        """The numbers of a finished Ray validation (empty while none has finished)."""
+    POLL_SLICE_S = 0.5  # a wait is cut into slices this long, to see a stop request
+
+    def poll(self, wait_s: float = 0.0, stop: Callable[[], bool] | None = None
+             ) -> dict[str, float]:
+        """The numbers of a finished Ray validation (empty while none has finished); waits
+        up to ``wait_s``, less once ``stop()`` is true (a stop request ends the wait)."""
         if self._pending is None:
             return {}
         import ray
 
         ref, update, state = self._pending
-        ready, _ = ray.wait([ref], timeout=wait_s)
+        deadline = time.monotonic() + wait_s
+        while True:
+            left = max(0.0, deadline - time.monotonic())
+            ready, _ = ray.wait([ref], timeout=min(left, self.POLL_SLICE_S))
+            if ready or left <= 0.0 or (stop is not None and stop()):
+                break
         if not ready:
             return {}
         self._pending = None
@@ -119,6 +132,20 @@ class Validator:
         except Exception as e:  # a failed validation must not stop training; say so
             return {"eval/failed_update": float(update), "eval/error": str(e)[:300]}
         return self._finish(update, state, res)
+
+    def cancel(self) -> int | None:
+        """Stop waiting for a running Ray validation (and cancel it); its update, or None."""
+        if self._pending is None:
+            return None
+        ref, update, _ = self._pending
+        self._pending = None
+        try:
+            import ray
+
+            ray.cancel(ref, force=True)
+        except Exception:  # finished or gone meanwhile: nothing to stop
+            pass
+        return update
 
     def _finish(self, update: int, state: dict[str, Any], res: dict[str, float]) -> dict:
         res = {**res, "eval/update": float(update)}
@@ -133,5 +160,23 @@ class Validator:
         return {"best_score": self.best_score, "skipped": self.skipped}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint's validation state; ``best.pt`` on disk may hold a
+        better score (a validation that finished after that checkpoint): it stays the bar."""
         self.best_score = float(state.get("best_score", float("-inf")))
+        on_disk = self.best_on_disk()
+        if on_disk is not None and on_disk > self.best_score:
+            self.best_score = on_disk
         self.skipped = int(state.get("skipped", 0))
+
+    def best_on_disk(self) -> float | None:
+        """``eval/score`` of the ``best.pt`` in the checkpoint folder, None without one."""
+        path = self.ckpt_dir / BEST
+        if not path.exists():
+            return None
+        import torch
+
+        try:
+            saved = torch.load(path, map_location="cpu", weights_only=True)
+            return float(saved["validation"]["eval/score"])
+        except Exception:  # unreadable: a new best replaces it, nothing valid is lost
+            return None

@@ -16,27 +16,43 @@ Imports numpy and (when a model is loaded) onnxruntime only: never ``learner``, 
   policy's image, as envsim makes its depth (point samples at the pixel centres, or the
   area mean of the clipped frame for a policy trained on ``render_scale > 1``);
 - :class:`Contract` (``runtime/contract.py``): what the ONNX metadata says;
-- :class:`StreamController` (``runtime/stream.py``): asynchronous topics to a 10 Hz command,
-  shared by ``python -m runtime.replay`` (ROS 2 bags) and ``runtime/ros2_node.py``.
+- :class:`StreamController` (``runtime/stream.py``): asynchronous topics to a command every
+  ``dt_s``, refusing bad and future-stamped inputs; :class:`runtime.bridge.MessageBridge`: ROS 2
+  messages into it with fault counting and bounded-rate logs, shared by ``python -m
+  runtime.replay`` (ROS 2 bags) and ``runtime/ros2_node.py``.
 """
 
 from runtime.contract import Contract, ContractError
-from runtime.policy import STALE_AFTER_S, Command, Model, Policy, goal_in_robot_frame, load
+from runtime.policy import (
+    FUTURE_TOLERANCE_S,
+    STALE_AFTER_S,
+    Command,
+    FutureStampError,
+    Model,
+    Policy,
+    StampError,
+    goal_in_robot_frame,
+    load,
+)
 from runtime.preprocess import Camera, FrameError, Resampler
-from runtime.stream import StreamController, Tick
+from runtime.stream import InputError, StreamController, Tick
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "FUTURE_TOLERANCE_S",
     "STALE_AFTER_S",
     "Camera",
     "Command",
     "Contract",
     "ContractError",
     "FrameError",
+    "FutureStampError",
+    "InputError",
     "Model",
     "Policy",
     "Resampler",
+    "StampError",
     "StreamController",
     "Tick",
     "goal_in_robot_frame",

@@ -6,7 +6,7 @@
 - ``depthswarm.contract``: a JSON object, format version :data:`FORMAT_VERSION`, with the
   keys below (all numbers in SI units: metres, radians, seconds);
 - ``depthswarm.config_toml``: the resolved training config of the source checkpoint (what
-  ``learner.evaluate`` needs to rebuild the training env; the runtime does not read it).
+  ``evaluation`` needs to rebuild the training env; the runtime does not read it).
 
 The contract (``docs/contracts.md`` has an example)::
 
@@ -55,6 +55,26 @@ INPUT_NAMES = ("depth_m", "velocity", "goal")
 GOAL_INPUTS = ("goal", "waypoint")
 OUTPUT_NAMES = ("action", "log_std")
 ENCODERS = ("stacked", "per_frame")
+MAX_NUMBER_CHARS = 40  # no contract value needs more digits; a longer literal is refused
+MAX_DEPTH = 16  # nesting of the contract JSON (it uses 3)
+
+
+def _number(v: Any) -> bool:
+    """A real, finite JSON number (not a bool, not an int too large for a float)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _depth(node: Any, limit: int) -> int:
+    """Nesting depth of a parsed JSON value, stopping past ``limit``."""
+    if limit < 0 or not isinstance(node, dict | list):
+        return 0
+    items = node.values() if isinstance(node, dict) else node
+    return 1 + max((_depth(v, limit - 1) for v in items), default=0)
 
 
 def view_yaws_deg(hfov_deg: float, views: int) -> tuple[float, ...]:
@@ -134,10 +154,28 @@ class Contract:
                 f"{source}: no depthswarm observation contract in the ONNX metadata "
                 f"(metadata keys: {sorted(meta) or 'none'}; expected {KEY_FORMAT!r} = "
                 f"{FORMAT!r} and {KEY_CONTRACT!r}); {how}")
+        def number(text: str, kind: type) -> int | float:
+            if len(text) > MAX_NUMBER_CHARS:
+                raise ContractError(f"{source}: {KEY_CONTRACT} has a {len(text)}-character "
+                                    f"number {text[:12]}...; allowed at most "
+                                    f"{MAX_NUMBER_CHARS} characters")
+            return kind(text)
+
+        def constant(text: str) -> float:
+            raise ContractError(f"{source}: {KEY_CONTRACT} has {text}; allowed finite numbers "
+                                "only")
+
         try:
-            raw = json.loads(meta[KEY_CONTRACT])
+            raw = json.loads(meta[KEY_CONTRACT], parse_int=lambda t: number(t, int),
+                             parse_float=lambda t: number(t, float), parse_constant=constant)
         except json.JSONDecodeError as e:
             raise ContractError(f"{source}: {KEY_CONTRACT} is not valid JSON: {e}") from None
+        except RecursionError:
+            raise ContractError(f"{source}: {KEY_CONTRACT} is nested too deeply; allowed "
+                                f"{MAX_DEPTH} levels") from None
+        if _depth(raw, MAX_DEPTH) > MAX_DEPTH:
+            raise ContractError(f"{source}: {KEY_CONTRACT} is nested more than {MAX_DEPTH} "
+                                "levels deep")
         return cls.from_dict(raw, source)
 
     @classmethod
@@ -151,11 +189,14 @@ class Contract:
                     raise ContractError(f"{source}: the contract lacks {path!r}")
                 node = node[part]
             if isinstance(node, bool) or not isinstance(node, kind):
-                raise ContractError(f"{source}: contract {path}={node!r} has the wrong type; "
-                                    f"expected {kind}")
+                raise ContractError(f"{source}: contract {path}={_show(node)} has the wrong "
+                                    f"type; expected {kind}")
+            if isinstance(node, int | float) and not _number(node):
+                raise ContractError(f"{source}: contract {path}={_show(node)} is not a finite "
+                                    "number")
             if lo is not None and not (lo <= node <= hi):
-                raise ContractError(f"{source}: contract {path}={node!r} is out of range; "
-                                    f"allowed {lo}..{hi}")
+                raise ContractError(f"{source}: contract {path}={_show(node)} is out of "
+                                    f"range; allowed {lo}..{hi}")
             return node
 
         if not isinstance(raw, dict):
@@ -190,10 +231,8 @@ class Contract:
                 raise ContractError(f"{source}: contract depth.view_hfov_deg={got_per!r}; "
                                     f"expected hfov_deg / views = {per:g}")
             got = get("depth.view_yaws_deg", list)
-            if len(got) != views or not all(
-                    isinstance(v, num) and not isinstance(v, bool) and math.isfinite(v)
-                    for v in got) or any(abs(g - w) > 1e-6 for g, w in zip(got, want,
-                                                                          strict=True)):
+            if len(got) != views or not all(_number(v) for v in got) or any(
+                    abs(g - w) > 1e-6 for g, w in zip(got, want, strict=True)):
                 raise ContractError(f"{source}: contract depth.view_yaws_deg={got!r}; expected "
                                     f"{views} yaws in column order, the leftmost first: "
                                     f"{[round(w, 6) for w in want]}")
@@ -204,11 +243,11 @@ class Contract:
         history = get("depth.history", int, 1, 64)
         low = get("action.low", list)
         high = get("action.high", list)
-        if (len(low) != 2 or len(high) != 2
-                or not all(isinstance(v, num) and math.isfinite(v) for v in low + high)
+        if (len(low) != 2 or len(high) != 2 or not all(_number(v) for v in low + high)
                 or not all(a < b for a, b in zip(low, high, strict=True))):
-            raise ContractError(f"{source}: contract action box low={low!r} high={high!r}; "
-                                "expected two finite [linear, angular] bounds with low < high")
+            raise ContractError(f"{source}: contract action box low={_show(low)} "
+                                f"high={_show(high)}; expected two finite [linear, angular] "
+                                "numbers (not booleans) each, with low < high")
         encoder = get("policy.encoder", str)
         if encoder not in ENCODERS:
             raise ContractError(f"{source}: contract policy.encoder={encoder!r}; allowed: "
@@ -219,15 +258,16 @@ class Contract:
         for name, shape in want.items():
             got = inputs.get(name)
             if not isinstance(got, list) or len(got) != len(shape) or any(
-                    s is not None and g != s for g, s in zip(got, shape, strict=True)):
-                raise ContractError(f"{source}: contract input {name} shape {got!r}; expected "
-                                    f"{['batch', *shape[1:]]}")
+                    s is not None and (isinstance(g, bool) or not isinstance(g, int) or g != s)
+                    for g, s in zip(got, shape, strict=True)):
+                raise ContractError(f"{source}: contract input {name} shape {_show(got)}; "
+                                    f"expected {['batch', *shape[1:]]} (integer sizes)")
         src = raw.get("source", {}) if isinstance(raw.get("source"), dict) else {}
         update = src.get("update")
         control = raw.get("control", {}) if isinstance(raw.get("control"), dict) else {}
         goal_input = control.get("goal_input", "goal")  # absent before the option existed
-        if goal_input not in GOAL_INPUTS:
-            raise ContractError(f"{source}: contract control.goal_input={goal_input!r}; "
+        if not isinstance(goal_input, str) or goal_input not in GOAL_INPUTS:
+            raise ContractError(f"{source}: contract control.goal_input={_show(goal_input)}; "
                                 f"allowed: {' | '.join(GOAL_INPUTS)}")
         return cls(
             width=width, height=height, hfov_deg=hfov, min_range_m=lo_m, max_range_m=hi_m,
@@ -239,3 +279,12 @@ class Contract:
             source_checkpoint=str(src.get("checkpoint", "")),
             source_update=update if isinstance(update, int) else None,
             views=views, goal_input=goal_input, raw=raw)
+
+
+def _show(v: Any, limit: int = 60) -> str:
+    """``repr(v)`` cut to ``limit`` characters (an untrusted value can be huge)."""
+    try:
+        text = repr(v)
+    except ValueError:  # an int past Python's digit limit for str()
+        return f"<an integer of about {int(v.bit_length() * 0.30103)} digits>"
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"

@@ -17,9 +17,19 @@ after a reset the whole window is that frame, as the env's reset does), the prev
 odometry frame to ``[distance, bearing]`` in the robot frame, and the action box. It stops
 (``(0, 0)``) when it has no frame since the reset, when the newest frame is more than
 ``stale_after_s`` (0.5 s) older than the command's time, when the goal is within the
-contract's goal radius (the episode's success in training) and when the network's output is
-not finite; ``policy.status`` says which (``"ok"``, ``"held"``, ``"no_frame"``, ``"stale"``,
-``"goal_reached"``, ``"bad_output"``).
+contract's goal radius (the episode's success in training; a waypoint policy is given the
+final goal's distance as ``goal_distance_m``) and when the network's output is not finite;
+``policy.status`` says which (``"ok"``, ``"held"``, ``"no_frame"``, ``"stale"``,
+``"goal_reached"``, ``"bad_output"``, ``"future_stamp"``).
+
+One clock: ``stamp_s`` (when a frame was taken) and ``now_s`` (the time a command is for) must
+be on the same clock (``time.monotonic()`` when ``now_s`` is left out). A non-finite time is
+refused (``ValueError``). A frame stamped more than ``future_tolerance_s`` (0.05 s, at most
+half of ``stale_after_s``) after ``now_s`` is a fault, counted in
+``policy.faults["future_stamp"]``: it never enters the history nor becomes the newest frame's
+time, and the robot stops (status ``"future_stamp"``) until a correctly stamped frame comes. A
+frame :meth:`Policy.push` took without ``now_s`` that turns out ahead of ``act``'s now is the
+same fault: the history (which holds it) is dropped.
 
 A policy trained with a rig of cameras (``contract.views`` > 1, e.g. two 100-degree views
 back to back for 200 degrees) takes one frame per view, in the rig's column order (leftmost
@@ -48,7 +58,49 @@ from runtime.preprocess import Camera, FrameError, Resampler, check_frame
 METHODS = ("auto", "point", "area")
 
 STALE_AFTER_S = 0.5
+FUTURE_TOLERANCE_S = 0.05  # a frame stamped later than now by more than this is a clock fault
 PADDED_WARN = 0.1  # warn when the sensor leaves more than this share of the view's width padded
+
+
+class StampError(ValueError):
+    """A time that is not finite, or a stamp ahead of the clock it is compared with."""
+
+
+class FutureStampError(StampError):
+    """A stamp more than the tolerance ahead of now: a clock fault, never a new reference."""
+
+
+def finite_time(value, name: str) -> float:
+    """``value`` as float seconds, or a :class:`StampError` naming ``name`` and the value."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise StampError(f"{name}={value!r}; must be a time in seconds (a finite number)"
+                         ) from None
+    if not math.isfinite(t):
+        raise StampError(f"{name}={value!r}; must be a finite time in seconds")
+    return t
+
+
+def default_tolerance_s(stale_after_s: float) -> float:
+    """The future-stamp tolerance of a policy that stops at ``stale_after_s``: 0.05 s, or half
+    of a shorter ``stale_after_s``."""
+    return min(FUTURE_TOLERANCE_S, stale_after_s / 2.0)
+
+
+def is_ahead(stamp_s: float, now_s: float, tolerance_s: float) -> bool:
+    """Whether ``stamp_s`` lies more than ``tolerance_s`` after ``now_s`` (one clock)."""
+    return stamp_s > now_s + tolerance_s
+
+
+def check_not_ahead(stamp_s: float, now_s: float, tolerance_s: float, what: str) -> None:
+    """Raise :class:`FutureStampError` when ``stamp_s`` is more than ``tolerance_s`` after
+    ``now_s`` (both on one clock)."""
+    if is_ahead(stamp_s, now_s, tolerance_s):
+        raise FutureStampError(
+            f"{what} stamped {stamp_s:.6f} s is {stamp_s - now_s:.6f} s ahead of now "
+            f"({now_s:.6f} s; tolerance {tolerance_s:g} s): refused; stamps and now must be on "
+            "one clock")
 
 
 class Command(NamedTuple):
@@ -123,23 +175,49 @@ class Model:
         self.outputs = [o.name for o in self.session.get_outputs()]
         if "action" not in self.outputs:
             raise ContractError(f"{str(path)!r}: model outputs {self.outputs} lack 'action'")
+        self._shapes = tensor_shapes(self.contract)
+        _check_graph(self.session, self._shapes, str(path))
 
     def run(self, depth_m: np.ndarray, velocity: np.ndarray, goal: np.ndarray
             ) -> dict[str, np.ndarray]:
         """One batched forward pass: ``depth_m (B, history, H, W)`` metres, ``velocity
         (B, 2)``, ``goal (B, 2)`` -> ``{"action": (B, 2), "log_std": (B, 2)}`` (the
         Gaussian's mean, unclipped, and its log-std)."""
-        c = self.contract
         feeds = {"depth_m": np.ascontiguousarray(depth_m, dtype=np.float32),
                  "velocity": np.ascontiguousarray(velocity, dtype=np.float32),
                  "goal": np.ascontiguousarray(goal, dtype=np.float32)}
-        want = {"depth_m": (c.history, c.height, c.width), "velocity": (2,), "goal": (2,)}
         b = feeds["depth_m"].shape[0] if feeds["depth_m"].ndim == 4 else None
-        for k, tail in want.items():
+        for k in INPUT_NAMES:
+            tail = self._shapes[k]
             if feeds[k].shape[1:] != tail or feeds[k].shape[0] != b:
                 raise ValueError(f"{k} must have shape (batch, {', '.join(map(str, tail))}) "
                                  f"with one batch size; got {feeds[k].shape}")
         return dict(zip(self.outputs, self.session.run(self.outputs, feeds), strict=True))
+
+
+def tensor_shapes(c: Contract) -> dict[str, tuple[int, ...]]:
+    """Each model input's and output's shape after the batch dimension, from the contract."""
+    return {"depth_m": (c.history, c.height, c.width), "velocity": (2,), "goal": (2,),
+            "action": (2,), "log_std": (2,)}
+
+
+def _check_graph(session, want: dict[str, tuple[int, ...]], source: str) -> None:
+    """The graph's own input and output shapes and types against the contract's
+    (:func:`tensor_shapes`), so a model whose metadata does not describe it is refused at
+    load, not at the first act."""
+    for kind, args in (("input", session.get_inputs()), ("output", session.get_outputs())):
+        for a in args:
+            if a.name not in want:
+                continue
+            dims = list(a.shape)
+            tail = want[a.name]
+            # a symbolic (named or unknown) dimension takes any size
+            ok = len(dims) == len(tail) + 1 and all(
+                not isinstance(d, int) or d == w for d, w in zip(dims[1:], tail, strict=True))
+            if not ok or a.type != "tensor(float)":
+                raise ContractError(
+                    f"{source}: the graph's {kind} {a.name} is {a.type} of shape {dims}; the "
+                    f"contract says float32 (batch, {', '.join(map(str, tail))})")
 
 
 class Policy:
@@ -158,11 +236,14 @@ class Policy:
             ``RuntimeWarning`` (``policy.padded_fraction`` is the padded share of the image).
         stale_after_s: stop when the newest frame is older than this.
         stop_at_goal: stop within the contract's goal radius.
+        future_tolerance_s: how far (s) a frame's stamp may lie after ``now_s`` (clock
+            jitter); a later one is a ``"future_stamp"`` fault. None: 0.05 s, or half of a
+            shorter ``stale_after_s`` (:func:`default_tolerance_s`).
     """
 
     def __init__(self, model: Model, camera: Camera | Sequence[Camera] | None = None, *,
                  method: str = "auto", pad: str = "edge", stale_after_s: float = STALE_AFTER_S,
-                 stop_at_goal: bool = True):
+                 stop_at_goal: bool = True, future_tolerance_s: float | None = None):
         c = model.contract
         self.model, self.contract = model, c
         # the policy's pinhole (for a rig: each view's, the same for all views)
@@ -193,6 +274,14 @@ class Policy:
         if not stale_after_s > 0:
             raise ValueError(f"stale_after_s={stale_after_s!r}; must be > 0 s")
         self.stale_after_s = float(stale_after_s)
+        if future_tolerance_s is None:
+            future_tolerance_s = default_tolerance_s(self.stale_after_s)
+        if isinstance(future_tolerance_s, bool) or not isinstance(future_tolerance_s, int | float) \
+                or not 0 <= future_tolerance_s < self.stale_after_s:
+            raise ValueError(f"future_tolerance_s={future_tolerance_s!r}; allowed 0 <= s < "
+                             f"stale_after_s ({self.stale_after_s:g} s)")
+        self.future_tolerance_s = float(future_tolerance_s)
+        self.faults: dict[str, int] = {"future_stamp": 0}  # counted since the policy was made
         self.stop_at_goal = bool(stop_at_goal)
         self._low = np.asarray(c.action_low, dtype=np.float32)
         self._high = np.asarray(c.action_high, dtype=np.float32)
@@ -209,7 +298,8 @@ class Policy:
         r = self.resampler
         return Policy(self.model, None if self.own_camera else self.camera, method=r.method,
                       pad=r.pad,
-                      stale_after_s=self.stale_after_s, stop_at_goal=self.stop_at_goal)
+                      stale_after_s=self.stale_after_s, stop_at_goal=self.stop_at_goal,
+                      future_tolerance_s=self.future_tolerance_s)
 
     def reset(self) -> None:
         """Forget the history, the last frame's time and the last command (a new run)."""
@@ -217,6 +307,7 @@ class Policy:
         self.last_frame_s: float | None = None
         self.last_command = Command(0.0, 0.0)
         self.status = "no_frame"
+        self.clock_fault: str | None = None  # set by a future-stamped frame until a good one
 
     @property
     def history(self) -> np.ndarray:
@@ -260,8 +351,14 @@ class Policy:
         else:
             self._views(depth)
 
-    def push(self, depth, stamp_s: float) -> None:
-        """Add a frame to the history (the first after a reset fills the window)."""
+    def push(self, depth, stamp_s: float, now_s: float | None = None) -> None:
+        """Add a frame taken at ``stamp_s`` to the history (the first after a reset fills the
+        window). A non-finite stamp, or (given ``now_s``, on the same clock) one more than
+        ``future_tolerance_s`` ahead of it, raises :class:`StampError` and adds nothing."""
+        stamp_s = finite_time(stamp_s, "stamp_s")
+        if now_s is not None:
+            check_not_ahead(stamp_s, finite_time(now_s, "now_s"), self.future_tolerance_s,
+                            "the depth frame")
         img = self.preprocess(depth)
         if self.frames == 0:
             self._hist[0] = img
@@ -269,10 +366,12 @@ class Policy:
             self._hist[0, :-1] = self._hist[0, 1:]
             self._hist[0, -1] = img
         self.frames += 1
-        self.last_frame_s = float(stamp_s)
+        self.last_frame_s = stamp_s
+        self.clock_fault = None
 
     def act(self, depth: np.ndarray | None, velocity=None, goal=None, *, pose=None,
-            stamp_s: float | None = None, now_s: float | None = None) -> Command:
+            stamp_s: float | None = None, now_s: float | None = None,
+            goal_distance_m: float | None = None) -> Command:
         """One control step.
 
         Args:
@@ -285,16 +384,33 @@ class Policy:
             goal: with ``pose``: ``(x, y)`` in the odometry frame; without: ``(distance m,
                 bearing rad)`` in the robot frame.
             pose: the robot's ``(x, y, yaw)`` in the odometry frame.
-            stamp_s: when ``depth`` was taken (default: ``now_s``).
-            now_s: the time the command is for (default: ``time.monotonic()``).
+            stamp_s: when ``depth`` was taken (default: ``now_s``), on ``now_s``'s clock.
+            now_s: the time the command is for (default: ``time.monotonic()``; pass both
+                from one clock, e.g. a ROS node's ``get_clock().now()`` and header stamps).
+            goal_distance_m: the final goal's distance when ``goal`` is a waypoint on the way
+                to it (the goal radius is tested on it; default: ``goal``'s own distance).
 
         Returns:
             The :class:`Command`, clamped to the contract's action box.
+
+        Raises:
+            StampError: ``stamp_s`` or ``now_s`` is not finite.
         """
-        now = time.monotonic() if now_s is None else float(now_s)
+        now = time.monotonic() if now_s is None else finite_time(now_s, "now_s")
+        tol = self.future_tolerance_s
+        if self.last_frame_s is not None and is_ahead(self.last_frame_s, now, tol):
+            # pushed without now_s, ahead of this clock: a clock fault, and the history that
+            # holds it is dropped so a correctly stamped frame can be the newest again
+            self.faults["future_stamp"] += 1
+            self.frames, self.last_frame_s = 0, None
+            self.clock_fault = "future_stamp"
         if depth is not None:
-            t = now if stamp_s is None else float(stamp_s)
-            if self.last_frame_s is None or t > self.last_frame_s:
+            t = now if stamp_s is None else finite_time(stamp_s, "stamp_s")
+            if is_ahead(t, now, tol):  # a clock fault: never the newest frame
+                self.check(depth)
+                self.faults["future_stamp"] += 1
+                self.clock_fault = "future_stamp"
+            elif self.last_frame_s is None or t > self.last_frame_s:
                 self.push(depth, t)
             else:  # an old or repeated frame is not news; still check what it is
                 self.check(depth)
@@ -302,11 +418,14 @@ class Policy:
             raise ValueError("act() needs a goal: (x, y) with pose=(x, y, yaw) in the odometry "
                              "frame, or (distance m, bearing rad) in the robot frame")
         g = goal_in_robot_frame(goal, pose) if pose is not None else _pair(goal, "goal")
+        to_goal = g[0] if goal_distance_m is None else float(goal_distance_m)
+        if self.clock_fault is not None:
+            return self._stop(self.clock_fault)
         if self.frames == 0:
             return self._stop("no_frame")
         if now - self.last_frame_s > self.stale_after_s:
             return self._stop("stale")
-        if self.stop_at_goal and g[0] < self.contract.goal_radius_m:
+        if self.stop_at_goal and to_goal < self.contract.goal_radius_m:
             return self._stop("goal_reached")
         if depth is None:
             self.status = "held"
@@ -362,8 +481,10 @@ def load(path: str | Path, camera: Camera | Sequence[Camera] | None = None, *, t
          **kwargs) -> Policy:
     """Load an exported ``.onnx`` policy for one robot; ``camera`` is the depth sensor's
     geometry (None: frames come at the policy's own size and FOV; for a rig one per view);
-    ``kwargs`` go to :class:`Policy` (``method``, ``pad``, ``stale_after_s``, ``stop_at_goal``)."""
+    ``kwargs`` go to :class:`Policy` (``method``, ``pad``, ``stale_after_s``, ``stop_at_goal``,
+    ``future_tolerance_s``)."""
     return Policy(Model(path, threads=threads), camera, **kwargs)
 
 
-__all__ = ["Command", "FrameError", "Model", "Policy", "goal_in_robot_frame", "load"]
+__all__ = ["Command", "FrameError", "FutureStampError", "Model", "Policy", "StampError",
+           "goal_in_robot_frame", "load"]

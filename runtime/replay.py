@@ -10,9 +10,16 @@ It reads the bag with ``rosbags`` (pure Python; no ROS install), feeds every dep
 (``sensor_msgs/Image``, ``16UC1`` / ``mono16`` millimetres or ``32FC1`` metres), odometry
 (``nav_msgs/Odometry``) and goal (``geometry_msgs/PoseStamped``, in the odometry frame) to a
 :class:`runtime.StreamController` in the bag's time order, and ticks it at ``--rate`` Hz
-(default: the policy's own, 10 Hz) from the first message on: a tick at time ``t`` sees
-every message logged at or before ``t``, as the node's timer would. The sensor's geometry
+(default: the policy's own, ``1 / dt_s``) from the first message on: a tick at time ``t``
+sees every message logged at or before ``t``, as the node's timer would. The sensor's geometry
 comes from ``--camera-info-topic`` (the first ``CameraInfo``) or ``--hfov`` [``--vfov``].
+
+Every message goes through the node's own :class:`runtime.bridge.MessageBridge`, on the bag's
+clock (the log time is ``now``, the header stamp the message's time): a message it refuses (a
+frame stamped ahead of its log time, an unknown encoding, a frame of the wrong size, NaN
+odometry) is counted, logged to stderr at a bounded rate and stops the robot while that input
+is bad, and the replay goes on. A waypoint policy (``control.goal_input = "waypoint"``) needs
+``--path-topic`` (``nav_msgs/Path``).
 
 A policy trained with a rig of cameras (``contract.views`` > 1) takes one ``--depth-topic``
 per view, in the rig's column order (the leftmost view first; the contract's
@@ -21,7 +28,9 @@ per view, in the rig's column order (the leftmost view first; the contract's
 :class:`runtime.StreamController` says.
 
 Writes to ``--out``: ``commands.csv`` (``t_s``, bag time in seconds; ``linear_m_s``,
-``angular_rad_s``, ``status``, ``frame_age_s``, ``goal_distance_m``, ``goal_bearing_rad``),
+``angular_rad_s``, ``status``, ``frame_age_s``, ``goal_distance_m``, ``goal_bearing_rad``
+(the goal's, also for a waypoint policy), ``faults``, the refused messages so far, and
+``waypoint_distance_m``, a waypoint policy's distance to the waypoint it was fed),
 ``commands.png`` (both velocities against time, stops shaded) and with ``--twist-bag`` a
 rosbag2 ``cmd_vel_bag/`` of ``geometry_msgs/Twist`` on ``--cmd-topic`` at the tick times.
 """
@@ -35,22 +44,29 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from runtime import rosmsg
+from runtime.bridge import MessageBridge, check_goal_source
 from runtime.contract import ContractError
 from runtime.policy import METHODS, Model, Policy
 from runtime.preprocess import PADS, Camera, FrameError
-from runtime.stream import VELOCITY_SOURCES, StreamController, Tick, topics_per_view
+from runtime.stream import MOVING, VELOCITY_SOURCES, StreamController, Tick, topics_per_view
 
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
 ODOM = "nav_msgs/msg/Odometry"
 POSE = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
 TWIST = "geometry_msgs/msg/Twist"
 CSV_FIELDS = ("t_s", "linear_m_s", "angular_rad_s", "status", "frame_age_s",
-              "goal_distance_m", "goal_bearing_rad")
+              "goal_distance_m", "goal_bearing_rad", "faults", "waypoint_distance_m")
 
 
 class ReplayError(ValueError):
     """A bag or an option cannot be replayed; the message says what and what is allowed."""
+
+
+class _Abort(Exception):
+    """A :class:`ReplayError` out of the policy factory: not a bad frame (which the controller
+    refuses and goes on) but the replay's options, so it ends the replay."""
 
 
 def _rosbags():
@@ -80,9 +96,12 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
            hfov_deg: float | None = None, vfov_deg: float | None = None,
            rate_hz: float | None = None, velocity_source: str = "command",
            method: str = "auto", pad: str = "edge", twist_bag: bool = False,
-           cmd_topic: str = "/cmd_vel", plot: bool = True) -> list[Tick]:
+           cmd_topic: str = "/cmd_vel", plot: bool = True, path_topic: str | None = None,
+           log=None) -> list[Tick]:
     """Replay ``bag`` through ``policy``; returns the ticks (also written under ``out``).
-    ``depth_topic`` and ``camera_info_topic``: one per camera view of a rig."""
+    ``depth_topic`` and ``camera_info_topic``: one per camera view of a rig; ``path_topic``:
+    a waypoint policy's ``nav_msgs/Path``; ``log(level, text)`` gets the refused messages
+    (default: stderr)."""
     AnyReader, typestore = _rosbags()
     bag = Path(bag)
     if not bag.exists():
@@ -94,14 +113,22 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
     info_topics = None if camera_info_topic is None else _per_view(
         [camera_info_topic] if isinstance(camera_info_topic, str) else camera_info_topic,
         "--camera-info-topic", c, str(policy), allow_one=True)
-    period_ns = round(1e9 * (model.contract.dt_s if rate_hz is None else 1.0 / rate_hz))
-    if rate_hz is not None and not 0.1 <= rate_hz <= 1000:
+    if rate_hz is not None and (isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float)
+                                or not 0.1 <= rate_hz <= 1000):
         raise ReplayError(f"--rate {rate_hz!r}; allowed 0.1..1000 Hz")
+    period_ns = round(1e9 * (model.contract.dt_s if rate_hz is None else 1.0 / rate_hz))
+    try:
+        check_goal_source(c, path_topic, str(policy), "--path-topic")
+    except ValueError as e:
+        raise ReplayError(str(e)) from None
+    if log is None:
+        def log(level: str, text: str) -> None:
+            print(f"runtime.replay: {level}: {text}", file=sys.stderr)
     ticks: list[Tick] = []
     tick_ns: list[int] = []  # exact tick times; Tick.t_s is a float
 
     def tick(t_ns: int) -> None:
-        ticks.append(ctl.tick(t_ns * 1e-9))
+        ticks.append(bridge.tick(t_ns * 1e-9))
         tick_ns.append(t_ns)
 
     with AnyReader([bag], default_typestore=typestore) as reader:
@@ -110,39 +137,48 @@ def replay(bag: str | Path, policy: str | Path, depth_topic: str | Sequence[str]
         view_of = {t: v for v, t in enumerate(depth_topics)}
         odom_c = _connection(reader, odom_topic, (ODOM,), "--odom-topic")
         goal_c = _connection(reader, goal_topic, (POSE,), "--goal-topic")
+        path_c = [] if path_topic is None else _connection(reader, path_topic, (PATH,),
+                                                           "--path-topic")
         make_cameras = _cameras(reader, info_topics, hfov_deg, vfov_deg, c.views)
 
         def make_policy(frames):
-            cams = make_cameras([frames] if c.views == 1 else frames, model)
+            try:
+                cams = make_cameras([frames] if c.views == 1 else frames, model)
+            except ReplayError as e:
+                raise _Abort(e) from None
             return Policy(model, cams[0] if c.views == 1 else cams, method=method, pad=pad)
 
         ctl = StreamController(make_policy, velocity_source, views=c.views)
-        odom_frame: str | None = None
+        bridge = MessageBridge(ctl, c, log=log)
         next_tick: int | None = None
         end = reader.end_time
-        for conn, t_ns, raw in reader.messages(connections=[*depth_c, *odom_c, *goal_c]):
+        for conn, t_ns, raw in reader.messages(connections=[*depth_c, *odom_c, *goal_c,
+                                                            *path_c]):
             if next_tick is None:
                 next_tick = t_ns
             while next_tick < t_ns:
                 tick(next_tick)
                 next_tick += period_ns
             msg = reader.deserialize(raw, conn.msgtype)
-            stamp = rosmsg.stamp_s(msg.header) or t_ns * 1e-9
+            now = t_ns * 1e-9
             if conn.topic in view_of:
-                ctl.on_depth(rosmsg.image_to_array(msg), stamp, view_of[conn.topic])
+                try:
+                    bridge.on_image(msg, view_of[conn.topic], now)
+                except _Abort as e:
+                    raise e.args[0] from None
             elif conn.topic == odom_topic:
-                odom_frame = msg.header.frame_id
-                ctl.on_odometry(*rosmsg.odometry(msg), stamp)
+                bridge.on_odometry(msg, now)
+            elif conn.topic == path_topic:
+                bridge.on_path(msg, now)
             else:
-                frame_id = msg.header.frame_id
-                if odom_frame and frame_id and frame_id != odom_frame:
-                    print(f"runtime.replay: warning: goal frame {frame_id!r} is not the "
-                          f"odometry frame {odom_frame!r}; using it as if it were",
-                          file=sys.stderr)
-                ctl.on_goal(*rosmsg.goal_xy(msg))
+                bridge.on_goal(msg, now)
         if ctl.policy is None:
-            raise ReplayError(f"--depth-topic {depth_topics[ctl.waiting_views[0]]!r} has no "
-                              "messages")
+            view = ctl.waiting_views[0]
+            topic, name = depth_topics[view], ctl.input_name(view)
+            if ctl.refused.get(name):
+                raise ReplayError(f"--depth-topic {topic!r}: all {ctl.refused[name]} of its "
+                                  f"messages were refused; the last: {ctl.last_refusal[name]}")
+            raise ReplayError(f"--depth-topic {topic!r} has no messages")
         while next_tick <= end:
             tick(next_tick)
             next_tick += period_ns
@@ -206,7 +242,9 @@ def write_csv(ticks: list[Tick], tick_ns: list[int], path: Path) -> None:
                         repr(t.command.angular),
                         t.status, "" if t.frame_age_s is None else f"{t.frame_age_s:.6f}",
                         "" if t.goal_distance_m is None else f"{t.goal_distance_m:.6f}",
-                        "" if t.goal_bearing_rad is None else f"{t.goal_bearing_rad:.6f}"])
+                        "" if t.goal_bearing_rad is None else f"{t.goal_bearing_rad:.6f}",
+                        t.faults, "" if t.waypoint_distance_m is None
+                        else f"{t.waypoint_distance_m:.6f}"])
 
 
 def write_plot(ticks: list[Tick], path: Path, title: str = "") -> None:
@@ -226,10 +264,11 @@ def write_plot(ticks: list[Tick], path: Path, title: str = "") -> None:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         for x, tt in zip(ticks, t, strict=True):
-            if x.status not in ("ok", "held"):
+            if x.status not in MOVING:
                 ax.axvspan(tt, tt + (t[1] - t[0] if len(t) > 1 else 0.1), color="red",
                            alpha=0.15, lw=0)
-    axes[1].set_xlabel("time since the first tick (s); red: stopped (no frame, stale, goal)")
+    axes[1].set_xlabel("time since the first tick (s); red: stopped (no frame, stale, goal, "
+                       "bad input)")
     axes[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -266,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", required=True, help="nav_msgs/Odometry")
     p.add_argument("--goal-topic", required=True,
                    help="geometry_msgs/PoseStamped in the odometry frame")
+    p.add_argument("--path-topic", default=None,
+                   help="nav_msgs/Path in the odometry frame: a waypoint policy's waypoints "
+                        "(needed for control.goal_input='waypoint', refused otherwise)")
     p.add_argument("--camera-info-topic", default=None, action="append",
                    help="sensor_msgs/CameraInfo; for a rig once per view (or once for all)")
     p.add_argument("--hfov", type=float, default=None,
@@ -297,12 +339,14 @@ def main(argv: list[str] | None = None) -> int:
                        camera_info_topic=a.camera_info_topic, hfov_deg=a.hfov, vfov_deg=a.vfov,
                        rate_hz=a.rate, velocity_source=a.velocity_from, method=a.resample,
                        pad=a.pad, twist_bag=a.twist_bag, cmd_topic=a.cmd_topic,
-                       plot=not a.no_plot)
+                       plot=not a.no_plot, path_topic=a.path_topic)
     except (ReplayError, ContractError, FrameError, FileNotFoundError, ValueError) as e:
         print(f"{p.prog}: error: {e}", file=sys.stderr)
         return 2
-    moving = sum(t.status in ("ok", "held") for t in ticks)
-    print(f"{len(ticks)} ticks ({moving} moving) -> {Path(a.out) / 'commands.csv'}")
+    moving = sum(t.status in MOVING for t in ticks)
+    faults = ticks[-1].faults if ticks else 0
+    print(f"{len(ticks)} ticks ({moving} moving, {faults} refused messages) -> "
+          f"{Path(a.out) / 'commands.csv'}")
     return 0
 
 

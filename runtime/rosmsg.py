@@ -2,7 +2,8 @@
 
 The functions read the attributes that ``sensor_msgs/Image``, ``sensor_msgs/CameraInfo``,
 ``nav_msgs/Odometry`` and ``geometry_msgs/PoseStamped`` have in every ROS 2 distribution, so
-they take the message objects of ``rosbags`` (the replay) and of ``rclpy`` (the node) alike.
+they take the message objects of ``rosbags`` (the replay) and of ``rclpy`` (the node) alike
+(``nav_msgs/Path`` too).
 """
 
 from __future__ import annotations
@@ -65,3 +66,8 @@ def camera_from_info(msg) -> Camera:
     if len(k) != 9 or k[0] <= 0 or k[4] <= 0:
         raise ValueError(f"CameraInfo k={k!r} has no focal lengths (k[0], k[4] must be > 0)")
     return Camera.from_intrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
+
+
+def path_xy(msg) -> list[tuple[float, float]]:
+    """The positions of a ``nav_msgs/Path``'s poses, in order."""
+    return [(float(p.pose.position.x), float(p.pose.position.y)) for p in msg.poses]

@@ -12,13 +12,23 @@ import envsim
 T0_NS = 1_700_000_000_000_000_000  # bag times: a realistic epoch, so float seconds are tested
 
 
+FAULTS = ("jump", "encoding", "size", "nan_odometry", "no_frame", "no_odometry")
+
+
 def write_bag(path: Path, track: dict, gap_s: float = 1.0, views: int = 1,
-              view_hfov_deg: float = 60.0, live_in_gap: tuple[int, ...] = ()) -> None:
+              view_hfov_deg: float = 60.0, live_in_gap: tuple[int, ...] = (),
+              faults: dict[int, str] | None = None, jump_s: float = 1000.0,
+              path_xy: list[tuple[float, float]] | None = None) -> None:
     """A robot's episode (``track``: its newest frame, pose, goal and velocity per step) as a
     rosbag2: 16UC1 and 32FC1 depth, CameraInfo, odometry, a goal; then ``gap_s`` of odometry
     without frames (a camera that died; the views in ``live_in_gap`` go on repeating their
     last frame). One camera: ``/camera/depth/{image_raw,image_m,camera_info}``; a rig of
-    ``views``: each frame split into its views' columns on ``/camera<v>/depth/...``."""
+    ``views``: each frame split into its views' columns on ``/camera<v>/depth/...``.
+
+    ``faults`` maps a step to what goes wrong there (:data:`FAULTS`): its frames stamped
+    ``jump_s`` ahead of their log time, written as ``rgb8``, at half the width, its odometry
+    NaN, or its frames or odometry left out. ``path_xy`` adds a ``nav_msgs/Path`` on ``/path``
+    at the start (the points, in the odometry frame)."""
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -48,6 +58,8 @@ def write_bag(path: Path, track: dict, gap_s: float = 1.0, views: int = 1,
               for n in names]
         co = wr.add_connection("/odom", Odom.__msgtype__, typestore=ts)
         cg = wr.add_connection("/goal_pose", PoseStamped.__msgtype__, typestore=ts)
+        faults = faults or {}
+        assert set(faults.values()) <= set(FAULTS), faults
 
         def put(conn, t_ns, msg):
             wr.write(conn, t_ns, ts.serialize_cdr(msg, msg.__msgtype__))
@@ -55,6 +67,13 @@ def write_bag(path: Path, track: dict, gap_s: float = 1.0, views: int = 1,
         gx, gy = track["goal"][0]
         put(cg, T0_NS, PoseStamped(header=header(T0_NS, "odom"), pose=Pose(
             position=P(x=gx, y=gy, z=0.0), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
+        if path_xy is not None:
+            Path_ = T["nav_msgs/msg/Path"]
+            cp = wr.add_connection("/path", Path_.__msgtype__, typestore=ts)
+            put(cp, T0_NS, Path_(header=header(T0_NS, "odom"), poses=[
+                PoseStamped(header=header(T0_NS, "odom"), pose=Pose(
+                    position=P(x=float(x), y=float(y), z=0.0),
+                    orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))) for x, y in path_xy]))
         for v in range(views):
             put(ci[v], T0_NS, Info(
                 header=header(T0_NS, f"camera{v}"), height=h, width=w,
@@ -66,18 +85,28 @@ def write_bag(path: Path, track: dict, gap_s: float = 1.0, views: int = 1,
         steps = n + round(gap_s * 10)
         for k in range(steps):
             t = T0_NS + k * 100_000_000
+            fault = faults.get(k)
+            stamp = t + round(jump_s * 1e9) if fault == "jump" else t
             for v in range(views):
-                if k >= n and v not in live_in_gap:
+                if k >= n and v not in live_in_gap or fault == "no_frame":
                     continue
                 f = frames[min(k, n - 1)][:, v * w:(v + 1) * w]
-                put(c16[v], t, Image(header=header(t, f"camera{v}"), height=h, width=w,
-                                     encoding="16UC1", is_bigendian=0, step=2 * w,
+                if fault == "size":
+                    f = np.ascontiguousarray(f[:, ::2])
+                fw = f.shape[1]
+                enc16, enc32 = ("rgb8", "rgb8") if fault == "encoding" else ("16UC1", "32FC1")
+                put(c16[v], t, Image(header=header(stamp, f"camera{v}"), height=h, width=fw,
+                                     encoding=enc16, is_bigendian=0, step=2 * fw,
                                      data=f.astype("<u2").view(np.uint8).ravel()))
                 m = envsim.depth_mm_to_m(f)
-                put(c32[v], t, Image(header=header(t, f"camera{v}"), height=h, width=w,
-                                     encoding="32FC1", is_bigendian=0, step=4 * w,
+                put(c32[v], t, Image(header=header(stamp, f"camera{v}"), height=h, width=fw,
+                                     encoding=enc32, is_bigendian=0, step=4 * fw,
                                      data=m.astype("<f4").view(np.uint8).ravel()))
+            if fault == "no_odometry":
+                continue
             x, y, yaw = track["pose"][min(k, n - 1)]
+            if fault == "nan_odometry":
+                x = float("nan")
             vel = track["velocity"][min(k, n - 1)]
             put(co, t, Odom(header=header(t, "odom"), child_frame_id="base_link",
                             pose=PoseCov(pose=Pose(position=P(x=x, y=y, z=0.0), orientation=Q(

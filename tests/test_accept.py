@@ -56,6 +56,21 @@ def test_wrong_geometry_is_a_bad_batch_not_a_crash(trainer):
     trainer.learner.train([good])  # the run goes on with the good one
 
 
+def test_depth_the_sensor_cannot_write_is_a_bad_batch(trainer):
+    """65535 mm against a 4.5 m far clip (and 1 mm against a 0.5 m near clip): decodes as
+    a well-formed batch, but the configured sensor never writes it."""
+    good = TrajectoryBatch.from_bytes(collect())
+    for value in (65535, 4502, 1):
+        b = TrajectoryBatch.from_bytes(good.to_bytes())
+        b.depth_mm[0, 0, 0] = value
+        assert trainer._accept(Result(0, OK, payload=b.to_bytes())) is None, value
+    assert trainer.counters["bad_batches"] == 3 and trainer.counters["batches"] == 0
+    b = TrajectoryBatch.from_bytes(good.to_bytes())
+    b.depth_mm[0, 0, 0] = 4500  # the far clip itself (no return reads as it): valid
+    assert trainer._accept(Result(0, OK, payload=b.to_bytes())) is not None
+    assert trainer.counters["batches"] == 1
+
+
 def test_policy_version_from_the_future_is_rejected(trainer):
     b = TrajectoryBatch.from_bytes(collect())
     b.policy_version = 2**62

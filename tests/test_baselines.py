@@ -1,4 +1,4 @@
-"""learner.orca: the privileged ORCA baseline avoids static obstacles, on both backends.
+"""evaluation.orca: the privileged ORCA baseline avoids static obstacles, on both backends.
 
 The scenes are built here as ``ScenarioSpec`` objects: a two-robot swap past a cylinder or a
 box, random layouts with random obstacles, a bottleneck (a wall with a door) and a corridor.
@@ -20,9 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import envsim  # noqa: E402
 from envsim import BoxObstacle, CylinderObstacle, NoiseSpec, RobotSpec, ScenarioSpec  # noqa: E402
-from learner import orca  # noqa: E402
-from learner.baselines import CONTROLLERS, OrcaController  # noqa: E402
-from learner.evaluate import evaluate  # noqa: E402
+from evaluation import orca  # noqa: E402
+from evaluation.baselines import CONTROLLERS, OrcaController  # noqa: E402
+from evaluation.evaluate import evaluate  # noqa: E402
 
 # A tiny camera: ORCA never looks at depth, and rendering is most of an env step.
 FAST = envsim.EnvConfig(camera=envsim.CameraConfig(width=8, height=8, history=1))
@@ -307,7 +307,7 @@ if __name__ == "__main__":
 
 
 def test_orca_fov_knows_only_the_robots_in_its_cameras_view():
-    from learner.baselines import CONTROLLERS, OrcaFovController
+    from evaluation.baselines import CONTROLLERS, OrcaFovController
 
     env = envsim.SwarmEnv("square", seed=0)
     env.reset(seed=0)

@@ -1,5 +1,5 @@
-"""Checkpoints that load but are wrong (issue 10, item 5): `learner.evaluate` and
-`learner.export` end in one clear line and exit 2, never a traceback."""
+"""Checkpoints that load but are wrong: `evaluation` and `learner.export` end in one
+clear line and exit 2, never a traceback."""
 
 from __future__ import annotations
 
@@ -7,17 +7,17 @@ from pathlib import Path
 
 import pytest
 import torch
+from built_policies import stacked_checkpoint  # tests/built_policies.py
 
+from evaluation import cli
+from evaluation import core as E
 from learner import checkpoint as ckpt
-from learner import evaluate as E
 from learner import export as X
-
-SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "square_v1.pt"
 
 
 @pytest.fixture(scope="module")
-def good() -> dict:
-    return ckpt.load_checkpoint(SHIPPED)
+def good(tmp_path_factory) -> dict:
+    return ckpt.load_checkpoint(stacked_checkpoint(tmp_path_factory.mktemp("pt") / "r1.pt"))
 
 
 def crafted(tmp_path, good, name, edit) -> Path:
@@ -47,13 +47,27 @@ CASES = {
 def test_evaluate_and_export_refuse_with_one_line(tmp_path, capsys, good, name):
     edit, words = CASES[name]
     path = crafted(tmp_path, good, name.replace(" ", "_"), edit)
-    assert E.main(["--policy", str(path), "--scenario", "square", "--episodes", "1",
-                   "--quiet"]) == 2
+    assert cli.main(["--policy", str(path), "--scenario", "square", "--episodes", "1",
+                     "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert words in err and "Traceback" not in err, err
+    assert one_error_line(err, "python -m evaluation", words), err
     assert X.main([str(path), str(tmp_path / "out.pt")]) == 2
     err = capsys.readouterr().err
-    assert "Traceback" not in err and not (tmp_path / "out.pt").exists()
+    assert one_error_line(err, "python -m learner.export", str(path)), err
+    assert not (tmp_path / "out.pt").exists()
+
+
+def one_error_line(err: str, prog: str, words: str) -> bool:
+    """Whether ``err`` is exactly one line, ``PROG: error: ...`` naming ``words``."""
+    lines = err.strip().splitlines()
+    return len(lines) == 1 and lines[0].startswith(f"{prog}: error: ") and words in lines[0]
+
+
+def test_one_error_line_tells_one_line_from_others():
+    assert one_error_line("p: error: bad update = -3\n", "p", "update = -3")
+    assert not one_error_line("p: error: bad\nTraceback ...\n", "p", "bad")
+    assert not one_error_line("q: error: bad\n", "p", "bad")
+    assert not one_error_line("p: error: bad\n", "p", "update")
 
 
 def test_the_wrong_architecture_message_names_the_keys(tmp_path, good):

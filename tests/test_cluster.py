@@ -367,6 +367,44 @@ def test_actor_sigkilled_mid_run_is_restarted_and_training_goes_on(tmp_path):
     assert c["batches"] >= last["batches"]
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_actor_sigkilled_with_two_calls_in_flight_is_one_restart(tmp_path):
+    """With rollout.inflight_per_actor = 2 both queued calls fail with the process: one
+    death, counted once, and the run trains on with the restarted actor."""
+    run_dir, log = tmp_path / "run", tmp_path / "learner.log"
+    with learner_cli("--actors", "2", "--fragment-steps", "16", "--update-agent-steps", "64",
+                     "--total-steps", "100000", "--seed", "4", "--checkpoint-every", "1000",
+                     "--set", "rollout.inflight_per_actor=2",
+                     "--run-dir", str(run_dir), *SMALL, log=log) as learner:
+        learner.wait_for("a first update", lambda: metrics(run_dir))
+        victim, survivor = learner.wait_for(
+            "two RolloutWorker processes",
+            lambda: (p if len(p := rollout_workers(learner.pid)) == 2 else None))
+        learner.wait_for("both actors' pids in actors.json", lambda: {
+            a.get("pid") for a in actors_json(run_dir)} == {victim, survivor}, 120)
+        os.kill(victim, signal.SIGKILL)
+        learner.wait_for("the restarted actor's pid in actors.json", lambda: any(
+            a.get("pid") not in (None, victim, survivor) for a in actors_json(run_dir)), 180)
+        learner.wait_for("the restart counted in metrics.jsonl",
+                         lambda: metrics(run_dir)[-1]["actor_restarts"] >= 1, 180)
+        restarted_at = metrics(run_dir)[-1]["update"]
+        learner.wait_for("5 more updates", lambda: metrics(run_dir)[-1]["update"]
+                         >= restarted_at + 5, 180)
+        learner.proc.send_signal(signal.SIGTERM)
+        out = learner.finish()
+    assert "actor restarts 1;" in out, tail(log)
+    rows = metrics(run_dir)
+    check_updates_consecutive(rows)
+    assert rows[-1]["actor_restarts"] == 1 and rows[-1]["bad_batches"] == 0
+    actors = actors_json(run_dir)
+    assert sorted(a["restarts"] for a in actors) == [0, 1], actors
+    assert [a["max_inflight"] for a in actors] == [2, 2], actors
+    (restarted,) = [a for a in actors if a["restarts"] == 1]
+    assert restarted["stats"]["pid"] not in (victim, survivor)
+    assert restarted["stats"]["fragments"] >= 1
+
+
 # --- 3. the learner SIGKILLed, then --resume ----------------------------------------
 
 

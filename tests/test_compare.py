@@ -1,4 +1,4 @@
-"""learner.compare: paired differences of two real suite results (straight vs ORCA)."""
+"""evaluation.compare: paired differences of two real suite results (straight vs ORCA)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from learner.compare import compare, main, paired, rate_difference, sign_test_p, significant
-from learner.suite import run_suite
+from evaluation.compare import compare, main, paired, rate_difference, sign_test_p, significant
+from evaluation.suite import run_suite
 
 SUITE = """
 name = "pair"

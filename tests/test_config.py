@@ -29,6 +29,7 @@ def test_paper_preset_is_table_1():
     assert p.env.reward["progress_weight"] == 1.0 and p.env.reward["rotation_weight"] == 1.0
     assert p.env.reward["rotation_threshold"] == 0.0
     assert p.env.reward["goal_reward"] == 15.0 and p.env.reward["collision_reward"] == -15.0
+    assert p.env.camera == C.section_class("camera")()  # envsim's defaults: the paper's camera
     assert p.rollout.sync is True and p.rollout.fragment_steps == 100
     assert p.run.total_steps == 250 * 1000 * 4  # E episodes x N steps x 4 robots
 
@@ -118,12 +119,10 @@ def test_unknown_keys_are_named(tmp_path):
 
 
 def test_env_values_rejected_by_envsim_name_the_key():
-    bad = C.apply(C.default(), {"env": {"reward": {"goal_radius_m": 50.0}}})
-    with pytest.raises(C.ConfigError, match="env.reward.*goal_radius_m"):
-        C.build_env(bad.env)
-    bad = C.apply(C.default(), {"env": {"reward": {"not_a_weight": 1.0}}})
-    with pytest.raises(C.ConfigError, match="not_a_weight"):
-        C.build_env(bad.env)
+    with pytest.raises(C.ConfigError, match=r"env\.reward\.goal_radius_m=50\.0 .*allowed 0\.01"):
+        C.apply(C.default(), {"env": {"reward": {"goal_radius_m": 50.0}}})
+    with pytest.raises(C.ConfigError, match=r"env\.reward\.not_a_weight; allowed: goal_reward"):
+        C.apply(C.default(), {"env": {"reward": {"not_a_weight": 1.0}}})
     with pytest.raises(C.ConfigError, match="env.scenario"):
         C.build_env(replace(C.default().env, scenario="hexagon"))
 

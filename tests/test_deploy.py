@@ -131,6 +131,68 @@ def test_cluster_yaml_passes_rays_own_schema():
     util.validate_config(util.prepare_config(cfg))
 
 
+def ray_schema() -> dict:
+    """The autoscaler schema of the installed Ray, which must be the pinned one."""
+    import ray
+
+    assert ray.__version__ == RAY_PIN, f"tests need Ray {RAY_PIN}, found {ray.__version__}"
+    return json.loads((Path(ray.__file__).parent / "autoscaler" / "ray-schema.json").read_text())
+
+
+def test_cluster_yaml_validates_against_the_pinned_rays_autoscaler_schema():
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = ray_schema()
+    assert "auth_mode" in schema["properties"]  # 2.61's schema; older ones refuse the key
+    cfg = load_yaml("cluster.yaml")
+    jsonschema.validate(cfg, schema)
+    with pytest.raises(jsonschema.ValidationError, match="auth_mod"):
+        jsonschema.validate({**cfg, "auth_mod": "token"}, schema)  # the check can fail
+
+
+def test_cluster_yaml_head_runs_no_rollout_actors_and_says_what_public_ips_do():
+    cfg = load_yaml("cluster.yaml")
+    assert cfg["available_node_types"][cfg["head_node_type"]]["resources"] == {"CPU": 0}
+    text = (DEPLOY / "cluster.yaml").read_text()
+    assert "Only the head has a public IP" not in text
+    if cfg["provider"]["use_internal_ips"] is False:
+        assert "every node, head and\n  # workers alike, over its public IP" in text
+
+
+# --- one Ray version everywhere ----------------------------------------------------
+
+
+def pinned_ray() -> str:
+    text = (REPO / "pyproject.toml").read_text()
+    pins = re.findall(r'"ray\[default\]==([0-9.]+)"', text)
+    assert len(pins) == 1, f"pyproject.toml must pin ray[default]==X.Y.Z once, found {pins}"
+    return pins[0]
+
+
+RAY_PIN = pinned_ray()
+
+
+def test_ray_is_pinned_to_one_version_everywhere():
+    docker = [a for k, a in dockerfile_instructions() if k == "RUN" and "ray[default]" in a]
+    assert docker and all(f'"ray[default]=={RAY_PIN}"' in a for a in docker), docker
+    setup = "\n".join(load_yaml("cluster.yaml")["setup_commands"])
+    assert f'pip install "ray[default]=={RAY_PIN}"' in setup
+    assert setup.index("ray[default]") < setup.index("pip install ~/depthswarm")
+    assert load_yaml("kuberay/raycluster.yaml")["spec"]["rayVersion"] == RAY_PIN
+    assert load_yaml("kuberay/rayjob.yaml")["spec"]["rayClusterSpec"]["rayVersion"] == RAY_PIN
+    unpinned = re.compile(r"pip install[^\n]*\bray(\[[a-z,]+\])?(?![=\w\[])")
+    for text in (setup, *docker):
+        assert not unpinned.search(text), text
+
+
+@pytest.mark.parametrize("kind", ["raycluster", "rayjob"])
+def test_kuberay_head_offers_no_cpus_to_actors(kind: str):
+    doc = load_yaml(f"kuberay/{kind}.yaml")
+    spec = doc["spec"].get("rayClusterSpec", doc["spec"])
+    assert spec["headGroupSpec"]["rayStartParams"]["num-cpus"] == "0"
+    for group in spec["workerGroupSpecs"]:
+        assert group["rayStartParams"].get("num-cpus") != "0", group["groupName"]
+
+
 def containers(pod_template: dict) -> list[dict]:
     return pod_template["template"]["spec"]["containers"]
 
@@ -173,12 +235,12 @@ def test_raycluster_manifest():
     assert doc["apiVersion"] == "ray.io/v1"
     assert doc["kind"] == "RayCluster"
     check_cluster_spec(doc["spec"])
+    # The operator injects the Secret's token into every Ray container, the autoscaler
+    # sidecar and its own calls; a token set only as container env would bypass it.
+    assert doc["spec"]["authOptions"] == {"mode": "token", "secretName": "depthswarm-ray-auth"}
     for group in groups(doc["spec"]):
         for c in containers(group):
-            env = env_of(c)
-            assert env["RAY_AUTH_MODE"]["value"] == "token", c["name"]
-            ref = env["RAY_AUTH_TOKEN"]["valueFrom"]["secretKeyRef"]
-            assert ref == {"name": "depthswarm-ray-auth", "key": "auth_token"}, c["name"]
+            assert not {"RAY_AUTH_MODE", "RAY_AUTH_TOKEN"} & set(env_of(c)), c["name"]
 
 
 def test_rayjob_manifest():
@@ -390,6 +452,30 @@ def test_submit_builds_the_job_submit_command():
     ]
 
 
+def test_submit_uploads_the_shipped_policies_but_no_run_output(tmp_path: Path):
+    """The excludes as Ray's own working_dir packaging applies them."""
+    from ray._private.runtime_env.packaging import _dir_travel, _get_excludes
+
+    argv = submit_dry_run()
+    excludes = json.loads(argv[argv.index("--runtime-env-json") + 1])["excludes"]
+    tree = ["learner/main.py", "policies/default.pt", "policies/generalist_v6.pt",
+            "runs/r1/checkpoints/ckpt_000010.pt", "runs/r1/metrics.jsonl",
+            "experiments/x/checkpoints/best.pt", ".venv/bin/python", ".git/HEAD",
+            "envsim/__pycache__/m.pyc"]
+    for rel in tree:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes(b"x")
+    sent: list[str] = []
+    _dir_travel(tmp_path, [_get_excludes(tmp_path, excludes)],
+                lambda p: sent.append(p.relative_to(tmp_path).as_posix()) if p.is_file() else None,
+                include_gitignore=True)
+    assert sorted(sent) == ["learner/main.py", "policies/default.pt",
+                            "policies/generalist_v6.pt"]
+    res = run_script("submit.sh", "--dry-run", "--", "--init-from", "policies/default.pt")
+    assert res.returncode == 0, res.stderr
+    assert shlex.split(res.stdout)[-2:] == ["--init-from", "policies/default.pt"]
+
+
 def test_submit_entrypoint_override_keeps_shell_quoting():
     argv = submit_dry_run(ENTRYPOINT="python -c 'print(1)'")
     assert argv[argv.index("--") + 1 :] == ["python", "-c", "print(1)"]
@@ -411,6 +497,96 @@ def test_readme_covers_every_file_and_security():
         assert rel in readme, f"deploy/README.md does not mention {rel}"
     for fact in ("weights_only=True", "msgpack", "127.0.0.1", "RAY_AUTH_MODE=token"):
         assert fact in readme, fact
+
+
+# --- the commands deploy/README.md shows -------------------------------------------
+
+
+def readme_commands() -> list[list[str]]:
+    """Every command line of deploy/README.md's ``bash`` blocks, as words, with leading
+    VAR=value assignments dropped and ``&&`` / ``&`` / ``|`` splitting one line into several."""
+    text = (DEPLOY / "README.md").read_text()
+    out = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            cmd: list[str] = []
+            for w in [*words, "&&"]:
+                if w in ("&&", "&", "|", ";"):
+                    while cmd and re.fullmatch(r"[A-Z_]+=.*", cmd[0]):
+                        cmd.pop(0)
+                    if cmd:
+                        out.append(cmd)
+                    cmd = []
+                else:
+                    cmd.append(w)
+    return out
+
+
+def flags_of(words: list[str]) -> list[str]:
+    """The long flags a command line uses, up to a ``--`` (``--x=v`` counts as ``--x``)."""
+    words = words[: words.index("--")] if "--" in words else words
+    return [w.split("=", 1)[0] for w in words if w.startswith("--") and len(w) > 2]
+
+
+def check_learner_args(args: list[str], where: str) -> None:
+    from learner.main import build_parser
+
+    try:
+        build_parser().parse_args(args)
+    except SystemExit as e:
+        pytest.fail(f"{where}: learner.main refuses {args} (exit {e.code})")
+
+
+def test_readme_shows_commands_of_each_kind():
+    firsts = {c[0] for c in readme_commands()}
+    assert {"python", "ray", "deploy/start-head.sh", "deploy/submit.sh"} <= firsts
+
+
+def test_every_python_ray_and_script_command_in_the_readme_parses():
+    """Each python -m learner.main line parses with the learner's own parser; each ray line's
+    subcommand has every flag it uses (its --help says so); each deploy script knows its
+    flags, and submit.sh --dry-run builds the job for the learner arguments shown."""
+    ray_bin = Path(sys.executable).parent / "ray"
+    helps: dict[tuple[str, ...], str] = {}
+
+    def help_of(argv: list[str]) -> str:
+        key = tuple(argv)
+        if key not in helps:
+            res = subprocess.run([*argv, "--help"], capture_output=True, text=True, timeout=120,
+                                 env=script_env())
+            assert res.returncode == 0, f"{' '.join(argv)} --help: {res.stderr[-2000:]}"
+            helps[key] = res.stdout
+        return helps[key]
+
+    checked = 0
+    for cmd in readme_commands():
+        where = "deploy/README.md: " + " ".join(cmd)
+        if cmd[:3] == ["python", "-m", "learner.main"]:
+            check_learner_args(cmd[3:], where)
+        elif cmd[0] == "ray":
+            sub = [w for w in cmd[1:3] if re.fullmatch(r"[a-z][a-z-]*", w)]
+            try:
+                text = help_of([str(ray_bin), *sub])
+            except AssertionError:
+                sub = sub[:1]
+                text = help_of([str(ray_bin), *sub])
+            for flag in flags_of(cmd):
+                assert re.search(rf"{re.escape(flag)}\b", text), f"{where}: no {flag}"
+        elif cmd[0].startswith("deploy/") and cmd[0].endswith(".sh"):
+            text = run_script(Path(cmd[0]).name, "--help").stdout
+            for flag in flags_of(cmd[1:]):
+                assert flag in text, f"{where}: {cmd[0]} --help has no {flag}"
+            if cmd[0] == "deploy/submit.sh":
+                args = [w for w in cmd[1:] if w != "--dry-run"]
+                res = run_script("submit.sh", "--dry-run", *args)
+                assert res.returncode == 0, f"{where}: {res.stderr}"
+                check_learner_args(shlex.split(res.stdout)[1:][
+                    shlex.split(res.stdout)[1:].index("learner.main") + 1:], where)
+        else:
+            continue  # pip, kubectl, docker, scp, mkdir: other machines' tools
+        checked += 1
+    assert checked >= 8, checked
 
 
 # --- a real two-node cluster on one machine ---------------------------------------

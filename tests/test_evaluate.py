@@ -1,4 +1,4 @@
-"""learner.evaluate: baselines and a real checkpoint on real envs, the report, the CLI."""
+"""evaluation.evaluate: baselines and a real checkpoint on real envs, the report, the CLI."""
 
 from __future__ import annotations
 
@@ -12,10 +12,12 @@ import pytest
 import torch
 
 import envsim
+from evaluation.cli import main
+from evaluation.core import CONTRACT_KEYS, load_policy
+from evaluation.evaluate import evaluate
 from learner import config as C
 from learner.collect import SerialCollector
 from learner.display import Display
-from learner.evaluate import CONTRACT_KEYS, evaluate, load_policy, main
 from learner.learner import Learner
 from learner.rundir import RunDir
 from learner.trainer import Trainer
@@ -91,7 +93,7 @@ def test_cli_writes_contract_json_and_plots(tmp_path, capsys):
 
 
 def test_bad_policy_name_exits_2_with_the_allowed_values():
-    p = subprocess.run([sys.executable, "-m", "learner.evaluate", "--policy", "nope",
+    p = subprocess.run([sys.executable, "-m", "evaluation", "--policy", "nope",
                         "--episodes", "1"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert "'nope'" in p.stderr and "straight | orca" in p.stderr
@@ -193,7 +195,7 @@ class _NoWorker:
 
 def test_policy_net_with_mismatched_camera_is_rejected():
     from actors import PolicyNet
-    from learner.evaluate import EvaluationError
+    from evaluation.core import EvaluationError
 
     net = PolicyNet(envsim.CameraConfig(max_range_m=3.0).spec)
     with pytest.raises(EvaluationError, match="camera"):

@@ -1,14 +1,15 @@
-"""Every experiment file under docs/experiments/ still loads: results.md tells readers to run
-them, so a renamed stage, mix or generator parameter must fail here rather than in a reader's
-three-hour run."""
+"""Every experiment file under configs/experiments/ and the release's run config still load: a
+renamed stage, mix or generator parameter must fail here rather than in a reader's three-hour
+run."""
 from pathlib import Path
 
 import pytest
 
 from envsim.mix import Curriculum, SceneMix, build_source
-from learner.suite import load_suite
+from evaluation.suite import load_suite
 
-FILES = sorted((Path(__file__).resolve().parents[1] / "docs" / "experiments").glob("*.toml"))
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+FILES = sorted((CONFIGS / "experiments").glob("*.toml"))
 
 
 def test_there_are_experiment_files():
@@ -34,9 +35,22 @@ def stages(src):
 
 
 def test_release_11s_record_has_the_presets_stages():
-    """The run of release 11 named docs/experiments/curriculum_patient.toml; results.md says its
-    stages are the preset's (only the sixth's label differs: brisk_light for brisk)."""
+    """Release 11's run config names configs/experiments/curriculum_patient.toml, whose stages
+    are the preset's (only the sixth's label differs: brisk_light for brisk)."""
     record = build_source(str(FILES[0].parent / "curriculum_patient.toml"))
     preset = build_source("curriculum_rig")
     assert stages(record) == stages(preset)
     assert [st.label for st in preset.stages][-2:] == ["brisk", "patient"]
+
+
+def test_release_11s_run_config_loads_and_names_files_that_exist():
+    """docs/results.md trains with --config configs/default11_run_config.toml."""
+    from learner import config as C
+
+    root = CONFIGS.parent
+    cfg = C.loads((CONFIGS / "default11_run_config.toml").read_text())
+    assert (root / cfg.env.scenario).resolve() == (FILES[0].parent / "curriculum_patient.toml")
+    assert not Path(cfg.run.run_dir).is_absolute()
+    assert stages(build_source(str(root / cfg.env.scenario))) == \
+        stages(build_source("curriculum_rig"))
+    assert cfg.run.total_steps == 7_300_000 and cfg.env.camera["views"] == 2

@@ -110,20 +110,22 @@ def test_two_ray_actors_train_three_updates(tmp_path):
 
 
 class KillingCollector:
-    """A real RayCollector whose actor 0 is killed (``ray.kill``, Ray restarts it) when the
-    loop waits for the third result: the failure the trainer must survive."""
+    """A real RayCollector whose actor 0 is killed (``ray.kill``, Ray restarts it) once the
+    loop has had two results: the failure the trainer must survive."""
 
     def __new__(cls, *args, **kw):
         from learner.collect import RayCollector
 
         class _Killing(RayCollector):
-            calls = 0
+            results = 0
 
-            def wait(self):
-                self.calls += 1
-                if self.calls == 3:
+            def wait(self, timeout_s=None):
+                if self.results == 2:
                     self.kill(0)
-                return super().wait()
+                res = super().wait(timeout_s)
+                if res is not None:  # None: the wait's time slice passed first
+                    self.results += 1
+                return res
 
         return _Killing(*args, **kw)
 

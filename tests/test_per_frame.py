@@ -1,5 +1,6 @@
 """The per-frame depth encoder: the actors' feature cache, the learner's recomputation, the
-segment minibatches, and the stacked network still loading the shipped policies."""
+segment minibatches, the kept per-frame policies, and the stacked network still loading
+checkpoints in the format of releases 1 and 2."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from built_policies import stacked_checkpoint  # tests/built_policies.py
 
 import envsim
 from actors import (
@@ -17,8 +19,9 @@ from actors import (
     TrajectoryBatch,
     load_numpy_state_dict,
 )
+from evaluation.core import load_policy
+from evaluation.evaluate import evaluate
 from learner import config as C
-from learner.evaluate import evaluate, load_policy
 from learner.learner import Learner
 from learner.samples import flatten, minibatch_rows
 
@@ -160,10 +163,10 @@ def test_default_preset_is_per_frame_and_the_paper_stays_stacked():
     assert old.ppo.encoder == "stacked" and old.ppo.segment_steps == 0
 
 
-@pytest.mark.parametrize("name", ["generalist_v2.pt", "square_v1.pt"])
-def test_stacked_network_loads_the_shipped_policies(name):
-    pol = load_policy(ROOT / "policies" / name)
-    assert pol.net.encoder == "stacked"
+@pytest.mark.parametrize("release", [1, 2])
+def test_stacked_network_loads_checkpoints_of_releases_1_and_2(release, tmp_path):
+    pol = load_policy(stacked_checkpoint(tmp_path / f"release{release}.pt", release))
+    assert pol.net.encoder == "stacked" and pol.train_config.ppo.encoder == "stacked"
     r = evaluate(pol, "square", episodes=1, max_steps=60)
     assert r["episodes"] == 1
 
@@ -171,7 +174,7 @@ def test_stacked_network_loads_the_shipped_policies(name):
 def test_evaluation_cache_acts_as_the_full_history_would():
     """Evaluation steps a per-frame net through its feature cache (restarted at each reset);
     its actions equal those of the full-history forward pass, step by step."""
-    from learner.evaluate import _act_batched
+    from evaluation.core import act_batched
 
     net = PolicyNet(envsim.CameraConfig().spec, encoder="per_frame", frame_features=16).eval()
     env = envsim.SwarmEnv("square", config=envsim.EnvConfig(max_steps=12,
@@ -184,9 +187,9 @@ def test_evaluation_cache_acts_as_the_full_history_would():
             obs = env.reset(seed=episode)
             restart[0] = True
             while not env.done:
-                full = _act_batched(net, [env], [obs], True, gen)[0]
-                fast = _act_batched(net, [env], [obs], True, gen,
-                                    (cache, [0], env.n_agents, restart))[0]
+                full = act_batched(net, [env], [obs], True, gen)[0]
+                fast = act_batched(net, [env], [obs], True, gen,
+                                   (cache, [0], env.n_agents, restart))[0]
                 np.testing.assert_allclose(fast, full, rtol=1e-5, atol=1e-5)
                 obs = env.step(fast).obs
     finally:
@@ -195,7 +198,6 @@ def test_evaluation_cache_acts_as_the_full_history_would():
 
 @pytest.mark.parametrize("name, camera", [("default.pt", (160, 40, 200.0)),
                                           ("generalist_v6.pt", (120, 40, 120.0)),
-                                          ("generalist_v5.pt", (120, 40, 120.0)),
                                           ("generalist_v4.pt", (80, 64, 60.0))])
 def test_the_shipped_per_frame_policies_load_and_act_with_their_own_camera(name, camera):
     pol = load_policy(ROOT / "policies" / name)

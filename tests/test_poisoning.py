@@ -10,7 +10,7 @@ import torch
 
 import envsim
 from actors import BatchFormatError, RolloutWorker, TrajectoryBatch
-from actors.batch import FLOAT_BOUNDS
+from actors.batch import ARRAYS, DEPTH_ARRAYS, FLOAT_BOUNDS, depth_mm_range
 from learner import checkpoint as ckpt
 from learner import config as C
 from learner.learner import Learner
@@ -55,11 +55,28 @@ def test_finite_but_absurd_values_are_rejected(good_batch, name, value):
 
 
 def test_every_float_array_has_a_bound_and_real_batches_fit(good_batch):
+    floats = {name for name, (dtype, _) in ARRAYS.items() if dtype == "<f4"}
+    assert set(FLOAT_BOUNDS) == floats  # a float array without a bound would go unchecked
     for name, (lo, hi) in FLOAT_BOUNDS.items():
         arr = getattr(good_batch, name)
-        assert lo < hi
         if arr.size:
             assert lo <= arr.min() and arr.max() <= hi
+
+
+@pytest.mark.parametrize("name", DEPTH_ARRAYS)
+def test_depth_outside_the_sensor_range_is_rejected(good_batch, name):
+    """Depth travels as uint16 mm: 65535 is well-formed, but no 0.5-4.5 m sensor writes it
+    (the env clips to the range and reads no return as the far clip)."""
+    if getattr(good_batch, name).size == 0:
+        pytest.skip(f"this batch has no {name} frames")
+    cam = envsim.CameraConfig()
+    rng = depth_mm_range(cam.min_range_m, cam.max_range_m)
+    assert TrajectoryBatch.from_bytes(good_batch.to_bytes(), depth_mm_range=rng) == good_batch
+    for value in (65535, 4502, 0, 498):
+        raw = poisoned(good_batch, name, value)
+        TrajectoryBatch.from_bytes(raw)  # well-formed: only the sensor's range refuses it
+        with pytest.raises(BatchFormatError, match=rf"{name}.*depth {value} mm.*499\.\.4501"):
+            TrajectoryBatch.from_bytes(raw, depth_mm_range=rng)
 
 
 def test_forced_non_finite_gradient_restores_everything(good_batch, monkeypatch):
@@ -118,9 +135,9 @@ def test_a_poisoned_actor_in_a_live_two_actor_run(tmp_path, ray_trainer_run):
     class Poisoning(RayCollector):
         poisoned = 0
 
-        def wait(self):
-            res = super().wait()
-            if res.actor == 0 and res.kind == OK:
+        def wait(self, timeout_s=None):
+            res = super().wait(timeout_s)
+            if res is not None and res.actor == 0 and res.kind == OK:
                 name, value = POISON[self.poisoned % len(POISON)]
                 res.payload = poisoned(TrajectoryBatch.from_bytes(res.payload), name, value)
                 self.poisoned += 1

@@ -1,5 +1,5 @@
-"""Resume safety (issue 10, item 4): an incompatible --resume ends in one clear line and
-exit 2 before anything in the run dir is written, and the run can still be resumed."""
+"""Resume safety: an incompatible --resume ends in one clear line and exit 2 before anything
+in the run dir is written, and the run can still be resumed."""
 
 from __future__ import annotations
 
@@ -30,8 +30,11 @@ def refused(tiny_args, run_dir, capsys, *extra) -> str:
     assert (run_dir / "config.toml").read_bytes() == config
     assert (run_dir / "metrics.jsonl").read_bytes() == metrics
     err = capsys.readouterr().err
-    assert "Traceback" not in err
-    return err
+    # one error line, last; before it only the resume's own notes
+    *notes, last = err.strip().splitlines()
+    assert last.startswith("error: ") and "--resume" in last, err
+    assert all(line.startswith(("[resume] ", "[warn] ")) for line in notes), err
+    return last
 
 
 @pytest.mark.parametrize("change,key", [("env.camera.width=40", "width"),

@@ -171,7 +171,7 @@ def test_goal_input_is_a_config_value_with_a_clear_error():
 def test_route_plans_all_robots_as_the_roadmap_plans_each():
     """The vectorised plan makes Roadmap.plan's choice (hysteresis included) for every robot,
     over a walk through a random scene with obstacles."""
-    from learner.suite import load_suite
+    from evaluation.suite import load_suite
 
     src = next(s.source for s in load_suite("standard").scenes if s.label == "obstacles6")
     rng = np.random.default_rng(3)
@@ -194,7 +194,8 @@ def test_route_plans_all_robots_as_the_roadmap_plans_each():
 
 
 def test_evaluation_takes_the_goal_input_from_the_checkpoint_or_the_caller(tmp_path):
-    from learner.evaluate import EvaluationError, evaluate, load_policy
+    from evaluation.core import EvaluationError, load_policy
+    from evaluation.evaluate import evaluate
 
     pol = load_policy(Path(__file__).resolve().parents[1] / "policies" / "generalist_v6.pt")
     assert pol.train_config.env.goal_input == "goal"  # trained before the option existed

@@ -1,7 +1,8 @@
 """The robot runtime: ONNX export and its contract, preprocessing against envsim's own depth,
 history, goal frame, stops, bag replay, closed-loop evaluation and a torch-free install.
 
-Real parts only: the shipped square policy exported with torch's ONNX exporter, onnxruntime,
+Real parts only: the kept 80x64 policy (release 4, its sensor noise off) and a release-1-format
+stacked network, exported with torch's ONNX exporter, onnxruntime,
 MuJoCo renders at sensor resolutions, rosbag2 files written and read with rosbags, and a
 fresh virtual environment that pip-installs ``runtime/`` alone.
 """
@@ -24,31 +25,38 @@ import onnx
 import pytest
 import torch
 from bagfiles import T0_NS, write_bag  # tests/bagfiles.py
+from built_policies import KEPT_80X64, quiet_80x64, stacked_checkpoint  # tests/built_policies.py
 
 import envsim
 import runtime
 from actors import PolicyConfig
+from evaluation import cli
+from evaluation import core as E
+from evaluation.closed_loop import RuntimeController, load_onnx_policy, parse_sensor
+from evaluation.evaluate import evaluate
 from learner import checkpoint as ckpt
 from learner import config as C
-from learner import evaluate as E
 from learner.export import export_onnx
-from learner.runtime_eval import RuntimeController, load_onnx_policy, parse_sensor
 from runtime import Camera, Resampler
 from runtime.contract import KEY_CONFIG, KEY_CONTRACT, KEY_FORMAT
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
-SQUARE = ROOT / "policies" / "square_v1.pt"
 
 
 @pytest.fixture(scope="module")
-def square_onnx(tmp_path_factory) -> dict:
-    return export_onnx(SQUARE, tmp_path_factory.mktemp("onnx") / "square_v1.onnx")
+def square_ckpt(tmp_path_factory) -> Path:
+    return quiet_80x64(tmp_path_factory.mktemp("pt") / "generalist_v4_quiet.pt")
 
 
 @pytest.fixture(scope="module")
-def square_pt() -> E.Policy:
-    return E.load_policy(SQUARE)
+def square_onnx(tmp_path_factory, square_ckpt) -> dict:
+    return export_onnx(square_ckpt, tmp_path_factory.mktemp("onnx") / "generalist_v4.onnx")
+
+
+@pytest.fixture(scope="module")
+def square_pt(square_ckpt) -> E.Policy:
+    return E.load_policy(square_ckpt)
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +64,7 @@ def recorded(square_pt) -> dict:
     """>= 1,000 observations of the square driven by the torch policy, and robot_0's first
     episode step by step (its newest frame, pose, goal and action at every step)."""
     net = square_pt.net
-    cfg = E._env_config(square_pt.train_config, max_steps=400)
+    cfg = E.eval_env_config(square_pt.train_config, max_steps=400)
     env = envsim.SwarmEnv(E.resolve_scenario("square"), cfg, seed=3)
     obs_d, obs_v, obs_g = [], [], []
     track = {"frame_mm": [], "pose": [], "goal": [], "obs_goal": [], "velocity": [],
@@ -113,7 +121,7 @@ def test_onnx_matches_torch_on_1000_recorded_observations(square_onnx, square_pt
     assert square_onnx["max_abs_diff"] <= 1e-4
 
 
-def test_exported_metadata_round_trip(square_onnx, square_pt):
+def test_exported_metadata_round_trip(square_onnx, square_pt, square_ckpt):
     # one camera: format version 1, no rig keys, so runtimes from before rigs read it
     assert square_onnx["contract"]["format_version"] == 1
     assert "views" not in square_onnx["contract"]["depth"]
@@ -123,12 +131,12 @@ def test_exported_metadata_round_trip(square_onnx, square_pt):
     raw = json.loads(props[KEY_CONTRACT])
     assert raw == square_onnx["contract"]
     c = runtime.Model(path).contract
-    cam = E._env_config(square_pt.train_config, 1).camera
+    cam = E.eval_env_config(square_pt.train_config, 1).camera
     assert (c.width, c.height, c.hfov_deg, c.history) == (cam.width, cam.height, cam.hfov_deg,
                                                          cam.history) == (80, 64, 60.0, 10)
     assert (c.min_range_m, c.max_range_m) == (0.5, 4.5)
     assert c.action_low == (0.0, -math.pi / 2) and c.action_high == (1.0, math.pi / 2)
-    assert c.encoder == "stacked" and c.source_update == square_pt.update == 90
+    assert c.encoder == "per_frame" and c.source_update == square_pt.update == 920
     assert c.goal_radius_m == 0.1 and c.dt_s == 0.1
     assert c.goal_input == raw["control"]["goal_input"] == "goal"
     # what to feed as the goal: a planner's waypoint for such a policy; absent = the goal
@@ -143,8 +151,26 @@ def test_exported_metadata_round_trip(square_onnx, square_pt):
                               "goal_scale_m": 10.0, "goal_bearing": "sin, cos",
                               "inside_graph": True}
     assert raw["source"]["sha256"] == __import__("hashlib").sha256(
-        SQUARE.read_bytes()).hexdigest()
+        square_ckpt.read_bytes()).hexdigest()
     assert C.loads(props[KEY_CONFIG]) == square_pt.train_config
+
+
+def test_a_stacked_checkpoint_of_release_1s_format_exports_and_runs_as_torch(tmp_path):
+    src = stacked_checkpoint(tmp_path / "release1.pt", release=1)
+    r = export_onnx(src, tmp_path / "release1.onnx")
+    c = runtime.Model(r["path"]).contract
+    assert c.encoder == "stacked" and c.source_update == 90 and r["max_abs_diff"] <= 1e-4
+    assert (c.width, c.height, c.hfov_deg, c.history) == (80, 64, 60.0, 10)
+    assert r["contract"]["format_version"] == 1
+    rng = np.random.default_rng(0)
+    d = rng.uniform(0.5, 4.5, (3, 10, 64, 80)).astype(np.float32)
+    v = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+    g = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+    with torch.no_grad():
+        mean, _, _ = E.load_policy(src).net(torch.from_numpy(d), torch.from_numpy(v),
+                                            torch.from_numpy(g))
+    got = runtime.Model(r["path"]).run(d, v, g)["action"]
+    np.testing.assert_allclose(got, mean.numpy(), rtol=0, atol=1e-4)
 
 
 def test_a_policy_with_another_camera_exports_its_own_contract(tmp_path):
@@ -320,7 +346,7 @@ def test_bad_inputs_raise_clear_errors(square_onnx, tmp_path):
     with pytest.raises(FileNotFoundError, match="policy file .*nope.onnx' does not exist"):
         runtime.load(tmp_path / "nope.onnx")
     with pytest.raises(runtime.ContractError, match="is a torch checkpoint"):
-        runtime.load(SQUARE)
+        runtime.load(KEPT_80X64)
     # A valid ONNX model without the contract: an identity graph.
     x = onnx.helper.make_tensor_value_info("depth_m", onnx.TensorProto.FLOAT, [1])
     y = onnx.helper.make_tensor_value_info("action", onnx.TensorProto.FLOAT, [1])
@@ -341,11 +367,11 @@ def test_bad_inputs_raise_clear_errors(square_onnx, tmp_path):
 
 
 def test_evaluate_cli_errors(capsys, tmp_path):
-    assert E.main(["--policy", str(tmp_path / "missing.onnx"), "--quiet"]) == 2
+    assert cli.main(["--policy", str(tmp_path / "missing.onnx"), "--quiet"]) == 2
     assert "missing.onnx' does not exist" in capsys.readouterr().err
-    assert E.main(["--policy", "straight", "--sensor", "640x480@57", "--quiet"]) == 2
+    assert cli.main(["--policy", "straight", "--sensor", "640x480@57", "--quiet"]) == 2
     assert "needs an exported .onnx --policy" in capsys.readouterr().err
-    assert E.main(["--policy", "x.onnx", "--stochastic", "--quiet"]) == 2
+    assert cli.main(["--policy", "x.onnx", "--stochastic", "--quiet"]) == 2
     assert "--stochastic does not apply to an .onnx policy" in capsys.readouterr().err
 
 
@@ -495,10 +521,10 @@ def test_replay_errors(square_onnx, recorded, tmp_path, capsys):
 # --------------------------------------------------------------------------- closed loop
 
 
-def test_evaluate_onnx_drives_the_sim_like_the_checkpoint(square_onnx):
-    onnx_r = E.evaluate(str(square_onnx["path"]), "square", 2, seed=4)
-    pt_r = E.evaluate(SQUARE, "square", 2, seed=4)
-    assert onnx_r["policy"].endswith("(runtime)") and onnx_r["checkpoint_update"] == 90
+def test_evaluate_onnx_drives_the_sim_like_the_checkpoint(square_onnx, square_ckpt):
+    onnx_r = evaluate(str(square_onnx["path"]), "square", 2, seed=4)
+    pt_r = evaluate(square_ckpt, "square", 2, seed=4)
+    assert onnx_r["policy"].endswith("(runtime)") and onnx_r["checkpoint_update"] == 920
     assert [e["outcomes"] for e in onnx_r["per_episode"]] == [
         e["outcomes"] for e in pt_r["per_episode"]]
     assert [e["steps"] for e in onnx_r["per_episode"]] == [e["steps"] for e in
@@ -509,7 +535,7 @@ def test_evaluate_onnx_drives_the_sim_like_the_checkpoint(square_onnx):
 
 def test_controller_renders_the_env_frames_and_a_sensor_view(square_onnx):
     pol = load_onnx_policy(square_onnx["path"])
-    env = envsim.SwarmEnv(E.resolve_scenario("square"), E._env_config(pol.train_config, 50),
+    env = envsim.SwarmEnv(E.resolve_scenario("square"), E.eval_env_config(pol.train_config, 50),
                           seed=0)
     obs = env.reset(seed=0)
     ctl = pol.controller()
@@ -543,7 +569,7 @@ def test_controller_sees_the_robots_of_each_episode_of_a_mix(square_onnx):
     pol = load_onnx_policy(square_onnx["path"])
     mix = SceneMix("c", (MixEntry("circle", 1.0, "circle",
                                   {"n_robots": (2, 5), "radius_m": 1.5}),))  # all in view
-    env = envsim.SwarmEnv(mix, E._env_config(pol.train_config, 50), seed=0)
+    env = envsim.SwarmEnv(mix, E.eval_env_config(pol.train_config, 50), seed=0)
     ctl = pol.controller()
     counts = []
     for ep in range(8):
@@ -561,9 +587,9 @@ def test_controller_sees_the_robots_of_each_episode_of_a_mix(square_onnx):
 
 def test_evaluate_cli_with_a_sensor(square_onnx, tmp_path):
     out = tmp_path / "r.json"
-    assert E.main(["--policy", str(square_onnx["path"]), "--sensor", "320x240@57",
-                   "--scenario", "square", "--episodes", "1", "--max-steps", "15", "--quiet",
-                   "--json", str(out)]) == 0
+    assert cli.main(["--policy", str(square_onnx["path"]), "--sensor", "320x240@57",
+                     "--scenario", "square", "--episodes", "1", "--max-steps", "15", "--quiet",
+                     "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["policy"].endswith("(runtime, 320x240@57)")
     assert r["timeout_rate"] == 1.0 and r["mean_speed"] > 0.5  # 15 steps: still driving

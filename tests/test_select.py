@@ -1,4 +1,4 @@
-"""learner.select: candidates of a real (tiny) run, scored on the validation split."""
+"""evaluation.select: candidates of a real (tiny) run, scored on the validation split."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ import shutil
 
 import pytest
 
-from learner.evaluate import EvaluationError, load_policy
-from learner.main import main as train
-from learner.select import (
+from evaluation.core import EvaluationError, load_policy
+from evaluation.select import (
     bar_key,
     candidates,
     main,
@@ -19,6 +18,7 @@ from learner.select import (
     speed_scenes,
     still_running,
 )
+from learner.main import main as train
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_a_speed_target_picks_the_safest_fast_enough_candidate_not_the_fastest()
 
 
 def test_select_passes_the_speed_target_to_the_ranking(monkeypatch):
-    import learner.select as sel
+    import evaluation.select as sel
     ok = dict(big=(0.9, 0.1, 3.0))
     rows = {"fast.pt": scened(1, 0.97, 0.97, 0.02, door=(0.96, 0.03, 1.0), **ok),
             "safe.pt": scened(2, 0.99, 0.99, 0.00, door=(0.99, 0.00, 1.4), **ok)}

@@ -1,4 +1,4 @@
-"""learner.suite and evaluate() on scene mixes: real envs, real MuJoCo, few short episodes."""
+"""evaluation.suite and evaluate() on scene mixes: real envs, real MuJoCo, few short episodes."""
 
 from __future__ import annotations
 
@@ -13,15 +13,10 @@ import torch
 
 import envsim
 from envsim.mix import entry_from_dict
-from learner.evaluate import (
-    CONTRACT_KEYS,
-    EvaluationError,
-    episode_ci95,
-    evaluate,
-    main,
-    resolve_policy,
-)
-from learner.suite import aggregate, builtin_suites, load_suite, run_suite
+from evaluation.cli import main
+from evaluation.core import CONTRACT_KEYS, EvaluationError, episode_ci95
+from evaluation.evaluate import evaluate, resolve_policy
+from evaluation.suite import aggregate, builtin_suites, load_suite, run_suite
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -300,7 +295,7 @@ def test_a_suite_extends_another_changing_and_adding_scenes_by_label(tmp_path):
 
 
 def test_unknown_suite_exits_2_with_one_line_naming_the_suites():
-    p = subprocess.run([sys.executable, "-m", "learner.evaluate", "--policy", "straight",
+    p = subprocess.run([sys.executable, "-m", "evaluation", "--policy", "straight",
                         "--suite", "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()

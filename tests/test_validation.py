@@ -7,9 +7,9 @@ import json
 import pytest
 import torch
 
+from evaluation.evaluate import evaluate
 from learner import checkpoint as ckpt
 from learner import config as C
-from learner.evaluate import evaluate
 from learner.validation import BEST, Validator
 from tests.test_main_smoke import cli
 
@@ -44,6 +44,27 @@ def test_best_checkpoint_is_the_best_score_not_the_latest(tmp_path):
     v2 = Validator(cfg, tmp_path, env_vars=None)
     v2.load_state_dict(v.state_dict())
     assert "eval/best" not in v2._finish(9, state, {"eval/score": 0.7})
+
+
+def test_a_resume_keeps_best_pt_when_its_score_is_newer_than_the_checkpoint(tmp_path):
+    """A validation finished (best.pt written) after the last checkpoint, then the run
+    crashed: the resumed run's bar is best.pt's score, so a worse one cannot replace it."""
+    cfg = C.apply(C.default(), {"run": {"eval_every": 2, "eval_suite": tiny_suite(tmp_path)}})
+    state = {"update": 2, "config_toml": C.dumps(cfg), "learner": {"net": {}}}
+    v = Validator(cfg, tmp_path, env_vars=None)
+    v._finish(2, state, {"eval/score": 0.5})
+    at_checkpoint = v.state_dict()  # the checkpoint of update 2: best 0.5
+    assert v._finish(4, {**state, "update": 4}, {"eval/score": 0.75})["eval/best"] == 1.0
+    # crash before the next checkpoint; --resume loads update 2's validation state
+    resumed = Validator(cfg, tmp_path, env_vars=None)
+    resumed.load_state_dict(at_checkpoint)
+    worse = resumed._finish(6, {**state, "update": 6}, {"eval/score": 0.6})
+    assert "eval/best" not in worse and worse["eval/best_score"] == 0.75
+    saved = torch.load(tmp_path / BEST, weights_only=True)
+    assert saved["update"] == 4 and saved["validation"]["eval/score"] == 0.75
+    better = resumed._finish(8, {**state, "update": 8}, {"eval/score": 0.8})
+    assert better["eval/best"] == 1.0
+    assert torch.load(tmp_path / BEST, weights_only=True)["update"] == 8
 
 
 @pytest.mark.slow

@@ -13,12 +13,12 @@ import torch
 import envsim
 import runtime
 from actors import PolicyConfig
+from evaluation import core as E
+from evaluation.closed_loop import load_onnx_policy
 from learner import checkpoint as ckpt
 from learner import config as C
-from learner import evaluate as E
 from learner.export import export_onnx
 from learner.main import main as train
-from learner.runtime_eval import load_onnx_policy
 from runtime import Camera, Resampler
 from runtime import contract as RC
 
@@ -88,7 +88,8 @@ def test_a_rig_policy_trains_and_evaluates(tiny_args, tmp_path):
     assert train([*tiny_args, "--run-dir", str(run), "--total-steps", "32",
                   "--set", "env.camera.width=96", "--set", "env.camera.height=40",
                   "--set", "env.camera.hfov_deg=200.0", "--set", "env.camera.views=2"]) == 0
-    from learner.evaluate import evaluate, load_policy
+    from evaluation.core import load_policy
+    from evaluation.evaluate import evaluate
     pol = load_policy(run / "checkpoints" / "latest.pt")
     assert (pol.net.height, pol.net.width) == (40, 96)
     r = evaluate(pol, "square", 1, max_steps=5)
@@ -214,9 +215,9 @@ def test_the_runtime_feeds_each_view_into_its_columns(rig_onnx):
 
 
 def test_a_rig_drives_the_sim_through_the_runtime_like_the_checkpoint(rig_onnx):
-    from learner.evaluate import evaluate
+    from evaluation.evaluate import evaluate
     pol = load_onnx_policy(rig_onnx["path"])
-    env = envsim.SwarmEnv(E.resolve_scenario("square"), E._env_config(pol.train_config, 50),
+    env = envsim.SwarmEnv(E.resolve_scenario("square"), E.eval_env_config(pol.train_config, 50),
                           seed=0)
     obs = env.reset(seed=0)
     ctl = pol.controller()
@@ -277,7 +278,7 @@ def rig_track(rig_onnx) -> dict:
     """robot_0 of the square driven by the rig's torch net: newest frame, pose, goal, velocity
     and (clipped) action at every step until it leaves or 40 steps pass."""
     pol = E.load_policy(rig_onnx["src"])
-    env = envsim.SwarmEnv(E.resolve_scenario("square"), E._env_config(pol.train_config, 400),
+    env = envsim.SwarmEnv(E.resolve_scenario("square"), E.eval_env_config(pol.train_config, 400),
                           seed=3)
     o = env.reset(seed=11)
     track = {k: [] for k in ("frame_mm", "pose", "goal", "velocity", "action")}

@@ -1,13 +1,19 @@
-# A long-lived depthswarm RayCluster for KubeRay (ray.io/v1, any KubeRay 1.x with
-# Ray >= 2.52). Submit runs to it with deploy/submit.sh through a port-forward.
+# A long-lived depthswarm RayCluster for KubeRay >= 1.6 (ray.io/v1) running Ray
+# 2.61.0, the version pyproject.toml pins. Submit runs to it with deploy/submit.sh
+# through a port-forward. tests/test_deploy.py checks its structure (no Kubernetes or
+# KubeRay CRD schema is available offline to validate it against).
 #
 # The image: docker build -f deploy/Dockerfile -t REGISTRY/depthswarm:0.1.0 . && docker push ...
 # The token, once per namespace (the same token for every Ray container and for
 # your `ray job submit`):
 #   kubectl create secret generic depthswarm-ray-auth \
 #     --from-literal=auth_token="$(openssl rand -hex 32)"
-# (KubeRay >= 1.5.1 can instead generate one: spec.authOptions.mode: token; drop
-# the RAY_AUTH_* env entries below then.)
+# spec.authOptions names that Secret: the operator sets RAY_AUTH_MODE=token and
+# RAY_AUTH_TOKEN from it in every Ray container, in the autoscaler sidecar should
+# enableInTreeAutoscaling be turned on, and in the wait-gcs-ready init containers,
+# and uses it itself. (A token set only as container env would leave the operator
+# and the autoscaler without it.) Drop secretName to let the operator generate a
+# token in a Secret named after the cluster (depthswarm).
 apiVersion: ray.io/v1
 kind: RayCluster
 metadata:
@@ -17,6 +23,9 @@ metadata:
 spec:
   rayVersion: "2.61.0"
   enableInTreeAutoscaling: false
+  authOptions:
+    mode: token
+    secretName: depthswarm-ray-auth
   headGroupSpec:
     # Reachable inside the Kubernetes cluster only; from a laptop use
     # `kubectl port-forward svc/depthswarm-head-svc 8265:8265`.
@@ -27,6 +36,10 @@ spec:
       # the dashboard; the ClusterIP Service and the token keep it private.
       dashboard-host: "0.0.0.0"
       disable-usage-stats: "true"
+      # No CPUs for Ray tasks on the head: the rollout actors and validation
+      # tasks land on the rollout workers. The learner (the job's driver) is an
+      # ordinary process of this pod and has the pod's CPU request to itself.
+      num-cpus: "0"
     template:
       spec:
         securityContext:
@@ -39,13 +52,6 @@ spec:
             image: registry.example.com/depthswarm:0.1.0
             imagePullPolicy: IfNotPresent
             env:
-              - name: RAY_AUTH_MODE
-                value: token
-              - name: RAY_AUTH_TOKEN
-                valueFrom:
-                  secretKeyRef:
-                    name: depthswarm-ray-auth
-                    key: auth_token
               - name: MUJOCO_GL
                 value: egl
               - name: PYOPENGL_PLATFORM
@@ -104,13 +110,6 @@ spec:
               image: registry.example.com/depthswarm:0.1.0
               imagePullPolicy: IfNotPresent
               env:
-                - name: RAY_AUTH_MODE
-                  value: token
-                - name: RAY_AUTH_TOKEN
-                  valueFrom:
-                    secretKeyRef:
-                      name: depthswarm-ray-auth
-                      key: auth_token
                 - name: MUJOCO_GL
                   value: egl
                 - name: PYOPENGL_PLATFORM

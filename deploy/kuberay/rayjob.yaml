@@ -1,11 +1,15 @@
 # One depthswarm training run as a KubeRay RayJob (ray.io/v1): KubeRay creates a
 # RayCluster, submits the entrypoint, and deletes the cluster when it finishes.
 #
-# Token auth here uses spec.rayClusterSpec.authOptions (KubeRay >= 1.5.1): the
-# operator creates a Kubernetes Secret holding a random token, named after the
-# RayCluster it creates, sets RAY_AUTH_MODE / RAY_AUTH_TOKEN from it in every Ray
-# container and in the submitter, and sends it when it polls the job's status.
-# (A token set only through container env, as in raycluster.yaml, would lock the
+# For KubeRay >= 1.6 and Ray 2.61.0, the version pyproject.toml pins;
+# tests/test_deploy.py checks its structure (no KubeRay CRD schema is available
+# offline to validate it against).
+#
+# Token auth here uses spec.rayClusterSpec.authOptions: the operator creates a
+# Kubernetes Secret holding a random token, named after the RayCluster it
+# creates, sets RAY_AUTH_MODE / RAY_AUTH_TOKEN from it in every Ray container, in
+# the autoscaler sidecar (if enabled) and in the submitter, and sends it when it
+# polls the job's status. (A token set only through container env would lock the
 # operator's own status polling out.) Read it while the cluster runs:
 #   kubectl get secret "$(kubectl get rayjob depthswarm-train \
 #     -o jsonpath='{.status.rayClusterName}')" -o jsonpath='{.data.auth_token}' | base64 -d
@@ -40,6 +44,10 @@ spec:
         # ClusterIP head Service; the token protects it.
         dashboard-host: "0.0.0.0"
         disable-usage-stats: "true"
+        # No CPUs for Ray tasks on the head: the rollout actors and validation
+        # tasks land on the rollout workers; the learner (the entrypoint, run by
+        # the job's supervisor) has the pod's CPU request to itself.
+        num-cpus: "0"
       template:
         spec:
           securityContext:
