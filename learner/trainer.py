@@ -73,7 +73,7 @@ class Trainer:
         self.arena_side_m = arena_side_m
         self.display = display
         self.counters = dict.fromkeys(COUNTERS, 0)
-        self.wall_s = 0.0  # summed over resumed sessions
+        self.wall_s = 0.0  # summed over the resumed parts of a run
         self.episodes = EpisodeLog()
         self.last_batches: list[TrajectoryBatch] = []
         self.failures = [0] * collector.n

@@ -502,10 +502,11 @@ def test_readme_covers_every_file_and_security():
 # --- the commands deploy/README.md shows -------------------------------------------
 
 
-def readme_commands() -> list[list[str]]:
-    """Every command line of deploy/README.md's ``bash`` blocks, as words, with leading
-    VAR=value assignments dropped and ``&&`` / ``&`` / ``|`` splitting one line into several."""
-    text = (DEPLOY / "README.md").read_text()
+def readme_commands(path: Path = DEPLOY / "README.md") -> list[list[str]]:
+    """Every command line of a Markdown file's ``bash`` blocks (deploy/README.md's by
+    default), as words, with leading VAR=value assignments dropped and ``&&`` / ``&`` / ``|``
+    splitting one line into several."""
+    text = path.read_text()
     out = []
     for block in re.findall(r"```bash\n(.*?)```", text, re.S):
         for line in block.replace("\\\n", " ").splitlines():
