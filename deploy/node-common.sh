@@ -202,7 +202,7 @@ ds_node_args() {
     return 0
 }
 
-# Run `ray start` in a new session so every process it leaves behind shares one
+# Run `ray start` under setsid (a new POSIX session) so every process it leaves behind shares one
 # process group, recorded in TEMP_DIR/depthswarm-node.pgid for stop-node.sh.
 ds_launch() { # ray start arguments...
     ds_check_ray_version

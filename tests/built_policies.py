@@ -30,6 +30,18 @@ def quiet_80x64(path: Path) -> Path:
     return path
 
 
+def random_checkpoint(cfg: C.TrainConfig, path: Path, update: int = 3, seed: int = 0):
+    """A current-format checkpoint of ``cfg``'s network with seeded random weights (what an
+    export or a runtime parity test needs: any weights agree with themselves); the net."""
+    torch.manual_seed(seed)
+    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(
+        envsim.CameraConfig(**cfg.env.camera).spec)
+    ckpt.atomic_save({"format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
+                      "update": update, "learner": {"net": net.state_dict()}, "trainer": {},
+                      "config_toml": C.dumps(cfg)}, path)
+    return net
+
+
 def stacked_checkpoint(path: Path, release: int = 1, seed: int = 0) -> Path:
     """An exported checkpoint as release ``release`` (1 or 2) wrote it: format version 1, its
     saved config verbatim (a stacked network, from before ``ppo.encoder``), seeded weights."""

@@ -25,16 +25,19 @@ import onnx
 import pytest
 import torch
 from bagfiles import T0_NS, write_bag  # tests/bagfiles.py
-from built_policies import KEPT_80X64, quiet_80x64, stacked_checkpoint  # tests/built_policies.py
+from built_policies import (  # tests/built_policies.py
+    KEPT_80X64,
+    quiet_80x64,
+    random_checkpoint,
+    stacked_checkpoint,
+)
 
 import envsim
 import runtime
-from actors import PolicyConfig
 from evaluation import cli
 from evaluation import core as E
 from evaluation.closed_loop import RuntimeController, load_onnx_policy, parse_sensor
 from evaluation.evaluate import evaluate
-from learner import checkpoint as ckpt
 from learner import config as C
 from learner.export import export_onnx
 from runtime import Camera, Resampler
@@ -179,13 +182,8 @@ def test_a_policy_with_another_camera_exports_its_own_contract(tmp_path):
         "env": {"camera": {"width": 96, "height": 72, "hfov_deg": 75.0, "min_range_m": 0.3,
                            "max_range_m": 6.0, "views": 1}},  # the default preset's is a rig
         "ppo": {"encoder": "per_frame"}})
-    cam = envsim.CameraConfig(**cfg.env.camera)
-    torch.manual_seed(0)
-    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(cam.spec)
     src = tmp_path / "wide.pt"
-    ckpt.atomic_save({"format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
-                      "update": 7, "learner": {"net": net.state_dict()}, "trainer": {},
-                      "config_toml": C.dumps(cfg)}, src)
+    net = random_checkpoint(cfg, src, update=7)
     r = export_onnx(src, tmp_path / "wide.onnx")
     # a 57-degree sensor leaves the sides of a 75-degree view blind: padded, with a warning
     with pytest.warns(RuntimeWarning, match=r"sees only 71% of the width .*96x72 at 75 deg"):

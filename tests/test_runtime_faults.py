@@ -18,13 +18,11 @@ import onnx
 import pytest
 import torch
 from bagfiles import T0_NS, write_bag  # tests/bagfiles.py
-from built_policies import quiet_80x64  # tests/built_policies.py
+from built_policies import quiet_80x64, random_checkpoint  # tests/built_policies.py
 
 import envsim
 import runtime
-from actors import PolicyConfig
 from evaluation import core as E
-from learner import checkpoint as ckpt
 from learner import config as C
 from learner.export import export_onnx
 from runtime import replay
@@ -49,13 +47,8 @@ def waypoint_onnx(tmp_path_factory) -> dict:
     cfg = C.apply(C.preset("default"), {
         "env": {"camera": {"views": 1, "width": 80, "height": 64, "hfov_deg": 60.0},
                 "goal_input": "waypoint"}})
-    cam = envsim.CameraConfig(**cfg.env.camera)
-    torch.manual_seed(0)
-    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(cam.spec)
     src = tmp / "wp.pt"
-    ckpt.atomic_save({"format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
-                      "update": 3, "learner": {"net": net.state_dict()}, "trainer": {},
-                      "config_toml": C.dumps(cfg)}, src)
+    random_checkpoint(cfg, src)
     r = export_onnx(src, tmp / "wp.onnx")
     edit_contract(r["path"], r["path"], lambda raw: raw["control"].update(dt_s=0.2))
     return r

@@ -9,13 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from built_policies import random_checkpoint  # tests/built_policies.py
 
 import envsim
 import runtime
-from actors import PolicyConfig
 from evaluation import core as E
 from evaluation.closed_loop import load_onnx_policy
-from learner import checkpoint as ckpt
 from learner import config as C
 from learner.export import export_onnx
 from learner.main import main as train
@@ -107,13 +106,8 @@ def rig_onnx(tmp_path_factory) -> dict:
     cfg = C.apply(C.preset("default"), {"env": {"camera": {
         "width": 96, "height": 40, "hfov_deg": 200.0, "views": 2, "noise_scale": 0.0,
         "dropout": 0.0, "height_jitter_m": 0.0, "pitch_jitter_deg": 0.0}}})
-    torch.manual_seed(0)
-    net = PolicyConfig(**C.policy_options(cfg.ppo)).build(
-        envsim.CameraConfig(**cfg.env.camera).spec)
     src = tmp / "rig.pt"
-    ckpt.atomic_save({"format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
-                      "update": 3, "learner": {"net": net.state_dict()}, "trainer": {},
-                      "config_toml": C.dumps(cfg)}, src)
+    net = random_checkpoint(cfg, src)
     return {"src": src, "net": net, **export_onnx(src, tmp / "rig.onnx")}
 
 
