@@ -2,12 +2,33 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import os
 import platform
+import subprocess
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+
+
+@contextlib.contextmanager
+def commit_worktree(ref: str) -> Iterator[tuple[str, Path]]:
+    """``(short hash, path)`` of a temporary git worktree of commit ``ref`` (a baseline that
+    runs with this checkout's Python), removed afterwards."""
+    root = BENCHMARKS_MD.parent
+    rev = subprocess.run(["git", "rev-parse", "--short", ref], cwd=root, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    tree = Path(tempfile.mkdtemp(prefix="bench_ref_")) / "tree"
+    subprocess.run(["git", "worktree", "add", "--detach", str(tree), rev], cwd=root, check=True,
+                   capture_output=True)
+    try:
+        yield rev, tree
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=root,
+                       capture_output=True)
 
 
 def machine() -> str:

@@ -47,7 +47,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import append_row, machine  # noqa: E402
+from _report import append_row, commit_worktree, machine  # noqa: E402
 
 
 def run(tag: str, args: list[str], workdir: Path, root: Path = ROOT,
@@ -243,17 +243,9 @@ def compare_baseline(a: argparse.Namespace, args: list[str]) -> None:
         tag, root, env = "malloc-off", ROOT, {"DEPTHSWARM_MALLOC": "off"}
         default, base = run_pairs(a.pairs, ("default", args), (tag, args), root, env, pairs)
     else:
-        rev = subprocess.run(["git", "rev-parse", "--short", a.ref], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout.strip()
-        tag, root, env = rev, Path(tempfile.mkdtemp(prefix="e2e_ref_")) / "tree", None
-        subprocess.run(["git", "worktree", "add", "--detach", str(root), rev], cwd=ROOT,
-                       check=True, capture_output=True)
-        try:
-            default, base = run_pairs(a.pairs, ("default", args), (tag, args), root, env,
+        with commit_worktree(a.ref) as (tag, root):
+            default, base = run_pairs(a.pairs, ("default", args), (tag, args), root, None,
                                       pairs)
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(root)], cwd=ROOT,
-                           capture_output=True)
     ratio = default["steady"] / base["steady"]
     for name, r in (("default", default), (tag, base)):
         print(f"{name:>10}: {r['steady']:.0f} agent-steps/s steady ({r['updates']:.0f} updates, "

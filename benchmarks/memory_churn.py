@@ -17,17 +17,17 @@ the last half of ``--updates`` updates (the first ones grow the heap), from ``ge
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import append_row, machine  # noqa: E402
+from _report import append_row, commit_worktree, machine  # noqa: E402
 
 # What the child process runs (``ROOT`` on its path: this checkout or the baseline worktree).
 CHILD = r"""
@@ -104,27 +104,19 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the variants")
     p.add_argument("--no-append", action="store_true", help="do not write BENCHMARKS.md")
     a = p.parse_args()
-    tmp = None
-    if a.baseline == "malloc-off":
-        tag, base_root, base_env = "DEPTHSWARM_MALLOC=off", ROOT, {"DEPTHSWARM_MALLOC": "off"}
-    else:
-        rev = subprocess.run(["git", "rev-parse", "--short", a.ref], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout.strip()
-        tmp = Path(tempfile.mkdtemp(prefix="churn_ref_")) / "tree"
-        subprocess.run(["git", "worktree", "add", "--detach", str(tmp), rev], cwd=ROOT,
-                       check=True, capture_output=True)
-        tag, base_root, base_env = rev, tmp, {}
-    new, base = [], []
-    try:
+    with contextlib.ExitStack() as stack:
+        if a.baseline == "malloc-off":
+            tag, base_root, base_env = ("DEPTHSWARM_MALLOC=off", ROOT,
+                                        {"DEPTHSWARM_MALLOC": "off"})
+        else:
+            tag, base_root = stack.enter_context(commit_worktree(a.ref))
+            base_env = {}
+        new, base = [], []
         for i in range(a.rounds):
             new.append(measure(ROOT, {}, a.samples, a.updates))
             base.append(measure(base_root, base_env, a.samples, a.updates))
             print(f"round {i + 1}/{a.rounds}: default {new[-1]['samples_per_s']:.0f}, {tag} "
                   f"{base[-1]['samples_per_s']:.0f} samples/s", file=sys.stderr, flush=True)
-    finally:
-        if tmp is not None:
-            subprocess.run(["git", "worktree", "remove", "--force", str(tmp)], cwd=ROOT,
-                           capture_output=True)
     n, b = average(new), average(base)
     ratio = n["samples_per_s"] / b["samples_per_s"]
     for name, r in (("default", n), (tag, b)):
