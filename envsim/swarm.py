@@ -486,7 +486,17 @@ class _TopView:
     def __init__(self, model: mujoco.MjModel):
         gl.context()
         self._model = model
-        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        # The context bakes visual/quality into its shapes. CYLINDER_STACKS = 1 (the depth
+        # cameras' speed-up) leaves MuJoCo's cylinders without caps (numstacks // 2 rings
+        # each), and from straight above an open cylinder is an edge-on ring: robots and goal
+        # markers vanish. 2 bands is the fewest that close them; the depth context keeps 1.
+        q = model.vis.quality
+        stacks = int(q.numstacks)
+        q.numstacks = max(stacks, 2)
+        try:
+            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        finally:
+            q.numstacks = stacks
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 4 * model.ngeom))
         self._opt = mujoco.MjvOption()
