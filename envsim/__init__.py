@@ -20,7 +20,7 @@ _os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per rendere
 
 from envsim.constants import DEPTH_HISTORY  # noqa: E402
 from envsim.depth import CameraConfig, DepthSpec, depth_mm_to_m  # noqa: E402
-from envsim.generators import FAMILIES  # noqa: E402
+from envsim.generators import ALL_FAMILIES, FAMILIES, HARD_FAMILIES  # noqa: E402
 from envsim.gl import GLBackendError  # noqa: E402
 from envsim.mix import (  # noqa: E402
     Curriculum,
@@ -52,7 +52,8 @@ from envsim.scenario import (  # noqa: E402
 from envsim.swarm import BatchObs, EnvConfig, StepOut, SwarmEnv  # noqa: E402
 
 __all__ = [
-    "DEPTH_HISTORY", "FAMILIES", "BatchObs", "Curriculum", "MixEntry", "SceneMix", "Stage",
+    "ALL_FAMILIES", "DEPTH_HISTORY", "FAMILIES", "HARD_FAMILIES", "BatchObs", "Curriculum",
+    "MixEntry", "SceneMix", "Stage",
     "build_source", "builtin_mixes", "load_curriculum", "load_mix", "BoxObstacle",
     "CameraConfig", "CylinderObstacle", "DepthSpec",
     "EnvConfig", "GLBackendError", "NoiseSpec", "RandomLayout", "RewardConfig", "RobotSpec",

@@ -17,8 +17,21 @@ Families (every one keeps starts and goals off the obstacles and inside the aren
 - ``corridor``: two parallel walls; robots enter from both ends and meet inside.
 - ``crossing``: two perpendicular flows of robots crossing in the middle.
 
-Scenes built from walls (``bottleneck``, ``corridor``) are turned by a random multiple of 90
-degrees; the others by any angle.
+The hard families (:data:`HARD_FAMILIES`; evaluated by ``evaluation/suites/hard.toml``, not by
+the standard suite) are the scenes where the way needs memory or space is tight:
+
+- ``long_wall``: a wall across the arena whose one gap lies at an end, beyond the depth
+  camera's range from every start; robots on one side, goals on the other.
+- ``dead_end``: a U-shaped (or, by ``u_fraction``, L-shaped) dead end that opens away from the
+  goals, the robots starting inside it facing its back wall.
+- ``cul_de_sac``: a corridor toward the goals whose far end is closed; the way round is a side
+  opening in one of its walls.
+
+Tight arenas (``circle`` or ``random`` with ``arena_side_m = [5, 7]``) and doors
+(``bottleneck``, whose door width and position are drawn) need no family of their own.
+
+Scenes built from walls (``bottleneck``, ``corridor`` and the hard families) are turned by a
+random multiple of 90 degrees (the hard ones also mirrored at random); the others by any angle.
 """
 
 from __future__ import annotations
@@ -46,6 +59,9 @@ from envsim.scenario import (
 R = C.ROBOT_RADIUS_M
 WALL_T = 0.2  # thickness of the inner walls of bottlenecks and corridors, m
 SMALL_JITTER = NoiseSpec(start_xy_m=0.1, start_heading_rad=0.1, goal_xy_m=0.1)
+# long_wall: every start's centre this far from the gap, so that the camera (CAMERA_FORWARD_M
+# ahead of it) is beyond its far range from the gap even after the start's jitter (0.14 m).
+HIDDEN_M = C.DEPTH_MAX_RANGE_M + C.CAMERA_FORWARD_M + 0.3
 INTEGER_PARAMS = {"n_robots", "n_obstacles", "n_per_side", "n_per_flow"}
 
 
@@ -197,18 +213,145 @@ FAMILIES: dict[str, Callable[..., ScenarioSpec]] = {
     "square": square, "circle": circle, "random": random, "swap": swap,
     "bottleneck": bottleneck, "corridor": corridor, "crossing": crossing,
 }
+"""The core families: every one has a scene in the standard and validation suites."""
+
+
+# --------------------------------------------------------------------------- hard families
+
+
+def long_wall(rng: np.random.Generator, arena_side_m: Any = (10.0, 12.0),
+              gap_m: Any = (1.0, 2.0), n_robots: Any = (2, 4),
+              hidden_m: Any = HIDDEN_M) -> ScenarioSpec:
+    """A wall across the arena, from one arena wall to ``gap_m`` short of the opposite one:
+    the only way past is that gap at its end. Robots start on one side, 1 m or more from the
+    wall, with their centres at least ``hidden_m`` from the gap (default: far enough that the
+    camera is 0.3 m beyond its far range from it, so no start sees it even after the
+    jitter), facing their goals on the other side
+    (1 m or more from the wall, and 1 m or more short of the gap's end of the arena, so that the
+    straight line to every goal crosses the wall)."""
+    side = draw(rng, arena_side_m)
+    half = side / 2.0
+    g = draw(rng, gap_m)
+    n = draw(rng, n_robots, integer=True)
+    hidden = draw(rng, hidden_m)
+    sy = _sign(rng)  # which end the gap is at
+    wall = BoxObstacle((0.0, -sy * g / 2.0), (WALL_T / 2.0, (side - g) / 2.0))
+    gap = BoxObstacle((0.0, sy * (half - g / 2.0)), (WALL_T / 2.0, g / 2.0))
+    reach = half - 0.8
+    y_band = (-reach, half - g - 1.0) if sy > 0 else (-(half - g - 1.0), reach)
+    starts = _scatter(rng, n, (-reach, -1.0), y_band,
+                      lambda p: S.obstacle_gap_m(p, gap) >= hidden)
+    goals = _scatter(rng, n, (1.0, reach), y_band)
+    robots = tuple(_robot(a, b) for a, b in zip(starts, goals, strict=True))
+    return _rotated("long_wall", robots, (wall,), side, _quarter(rng), SMALL_JITTER)
+
+
+def dead_end(rng: np.random.Generator, arena_side_m: Any = 10.0, width_m: Any = (1.2, 2.0),
+             depth_m: Any = (2.0, 4.0), n_robots: Any = (1, 2),
+             goal_distance_m: Any = (1.5, 3.0), u_fraction: Any = 0.5) -> ScenarioSpec:
+    """A dead end that opens away from the goals: a back wall across the straight line to
+    them and, ``width_m`` apart, side walls ``depth_m`` long on both sides of it (a U) or,
+    with probability ``1 - u_fraction``, on one side (an L). The robots start inside in single
+    file, the first 0.5-0.9 m from the back wall, facing it (their goals lie straight behind
+    it, ``goal_distance_m`` beyond); the way out is back through the mouth of the U, or past
+    the open end of the L's back wall, and round. The whole lies anywhere in the arena with
+    1 m of floor round it (``depth_m``, then ``goal_distance_m`` capped so that it fits)."""
+    side = draw(rng, arena_side_m)
+    w = draw(rng, width_m)
+    depth = draw(rng, depth_m)
+    n = draw(rng, n_robots, integer=True)
+    e = draw(rng, goal_distance_m)
+    is_u = bool(rng.uniform() < draw(rng, u_fraction))
+    t = WALL_T
+    depth = min(depth, side - t - 3.4)  # leaves 0.8 m for the goals at least
+    if depth < 1.5:
+        raise ScenarioError(f"dead_end: a dead end and its goals do not fit a {side:.2f} m "
+                            "arena; enlarge arena_side_m")
+    e = min(e, side - depth - t - 2.6)
+    # Local frame: the back wall's inner face on x = 0, the mouth at x = -depth, goals at +x.
+    walls = [BoxObstacle((t / 2.0, 0.0), (t / 2.0, w / 2.0 + t))]
+    walls += [BoxObstacle((-depth / 2.0, s * (w / 2.0 + t / 2.0)), (depth / 2.0, t / 2.0))
+              for s in ((-1, 1) if is_u else (1,))]  # an L's side: mirrored by _placed
+    xs = _single_file(rng, n, -(depth - 0.3), -0.5, span=0.4)
+    return _closed_lane("dead_end", rng, xs, w, t, e, depth, walls, side)
+
+
+def cul_de_sac(rng: np.random.Generator, arena_side_m: Any = (10.0, 12.0),
+               width_m: Any = (1.4, 2.2), length_m: Any = (4.0, 6.5),
+               opening_m: Any = (1.0, 1.6), opening_offset_m: Any = (0.0, 1.5),
+               n_robots: Any = (1, 2), goal_distance_m: Any = (1.0, 2.5)) -> ScenarioSpec:
+    """A corridor ``length_m`` long and ``width_m`` wide toward the goals whose far end is
+    closed by an end wall: the straight continuation is blocked, and the way round is an
+    opening ``opening_m`` wide in one side wall, ``opening_offset_m`` before the end wall (an
+    offset under 0.2 m opens it up to the end wall: the corridor turns a corner). The robots
+    start in single file in the corridor, 0.7 m or more before the opening, facing their goals
+    straight ahead ``goal_distance_m`` beyond the end wall. The whole lies anywhere in the arena
+    with 1 m of floor round it (``length_m`` capped so that it fits, the offset so that the
+    robots fit before the opening)."""
+    side = draw(rng, arena_side_m)
+    w = draw(rng, width_m)
+    length = draw(rng, length_m)
+    door = draw(rng, opening_m)
+    offset = draw(rng, opening_offset_m)
+    n = draw(rng, n_robots, integer=True)
+    e = draw(rng, goal_distance_m)
+    sy = 1  # the side wall with the opening (mirrored at random by _placed)
+    t = WALL_T
+    length = min(length, side - t - e - 2.6)
+    offset = min(offset, length - door - 1.1 - 0.9 * (n - 1))
+    if offset < 0.0:
+        raise ScenarioError(f"cul_de_sac: {n} robots and an opening {door:.2f} m wide do not "
+                            f"fit a corridor {length:.2f} m long in a {side:.2f} m arena; "
+                            "enlarge length_m or arena_side_m, or lower opening_m or n_robots")
+    if offset < 0.2:
+        offset = 0.0
+    # Local frame: the end wall's inner face on x = 0, the entrance at x = -length.
+    x_b = -offset
+    x_a = x_b - door
+    yw = w / 2.0 + t / 2.0
+    walls = [BoxObstacle((t / 2.0, 0.0), (t / 2.0, w / 2.0 + t)),
+             BoxObstacle((-length / 2.0, -sy * yw), (length / 2.0, t / 2.0)),
+             BoxObstacle(((-length + x_a) / 2.0, sy * yw), ((x_a + length) / 2.0, t / 2.0))]
+    if offset > 0.0:
+        walls.append(BoxObstacle((x_b / 2.0, sy * yw), (offset / 2.0, t / 2.0)))
+    xs = _single_file(rng, n, -length + 0.4, x_a - 0.7)
+    return _closed_lane("cul_de_sac", rng, xs, w, t, e, length, walls, side)
+
+
+def _closed_lane(name: str, rng: np.random.Generator, xs: list[float], w: float, t: float,
+                 e: float, reach: float, walls: list, side: float) -> ScenarioSpec:
+    """Robots at ``xs`` in a lane ``w`` wide closed by a wall at x = 0..t, their goals ``e``
+    beyond it: the scene of a dead end or a cul-de-sac, ``reach`` m deep."""
+    lane = max(w / 2.0 - 0.45, 0.0)
+    starts = [(x, float(rng.uniform(-lane, lane))) for x in xs]
+    goals = _scatter(rng, len(xs), (t + e, t + e + 1.0), (-w / 2.0, w / 2.0))
+    box = (-reach - 1.0, t + e + 1.6, -(w / 2.0 + t + 1.0), w / 2.0 + t + 1.0)
+    return _placed(name, rng, starts, goals, walls, box, side,
+                   NoiseSpec(start_xy_m=0.05, start_heading_rad=0.1, goal_xy_m=0.1))
+
+
+HARD_FAMILIES: dict[str, Callable[..., ScenarioSpec]] = {
+    "long_wall": long_wall, "dead_end": dead_end, "cul_de_sac": cul_de_sac,
+}
+"""Families whose way needs memory (the gap or the way out is out of the camera's view) or
+space; ``evaluation/suites/hard.toml`` scores them. Kept apart from :data:`FAMILIES`, which
+the standard and validation suites cover one for one."""
+
+ALL_FAMILIES: dict[str, Callable[..., ScenarioSpec]] = {**FAMILIES, **HARD_FAMILIES}
+"""Every family a mix entry, a suite scene or ``--scenario`` can name."""
 
 
 def family_params(family: str) -> dict[str, Any]:
     """The parameters of ``family`` and their defaults."""
-    sig = inspect.signature(FAMILIES[family])
+    sig = inspect.signature(ALL_FAMILIES[family])
     return {k: p.default for k, p in list(sig.parameters.items())[1:]}
 
 
 def check_params(family: str, params: Mapping[str, Any], where: str) -> dict[str, Any]:
     """Validate a family's parameters (names, ranges as ``[lo, hi]`` with ``lo <= hi``)."""
-    if family not in FAMILIES:
-        raise ScenarioError(f"{where}: generator = {family!r}; allowed: {', '.join(FAMILIES)}")
+    if family not in ALL_FAMILIES:
+        raise ScenarioError(f"{where}: generator = {family!r}; allowed: "
+                            f"{', '.join(ALL_FAMILIES)}")
     allowed = family_params(family)
     extra = set(params) - set(allowed)
     if extra:
@@ -244,7 +387,7 @@ def max_robots(family: str, params: Mapping[str, Any]) -> int:
         return 4
     if family == "swap":
         return 2
-    if family in ("circle", "random"):
+    if "n_robots" in p:
         return int(upper(p["n_robots"]))
     key = "n_per_side" if family in ("bottleneck", "corridor") else "n_per_flow"
     return 2 * int(upper(p[key]))
@@ -336,3 +479,62 @@ def _random_obstacles(rng: np.random.Generator, k: int, side: float, size_m: Any
                 placed.append((c, extent, o))
                 break
     return tuple(o for _, _, o in placed)
+
+
+def _sign(rng: np.random.Generator) -> int:
+    return 1 if rng.uniform() < 0.5 else -1
+
+
+def _scatter(rng: np.random.Generator, n: int, x_band: tuple[float, float],
+             y_band: tuple[float, float], ok: Callable[[tuple[float, float]], bool] | None = None,
+             gap: float = 1.0) -> list[tuple[float, float]]:
+    """``n`` points in the box ``x_band`` x ``y_band``, at least ``gap`` apart, each passing
+    ``ok`` (all of them when it is None)."""
+    for _ in range(200):
+        pts: list[tuple[float, float]] = []
+        for _i in range(n):
+            for _try in range(200):
+                p = (float(rng.uniform(*x_band)), float(rng.uniform(*y_band)))
+                if (ok is None or ok(p)) and all(math.dist(p, q) >= gap for q in pts):
+                    pts.append(p)
+                    break
+        if len(pts) == n:
+            return pts
+    raise ScenarioError(f"could not place {n} robots {gap} m apart in x {x_band}, y {y_band}"
+                        + (" where the family allows" if ok is not None else ""))
+
+
+def _single_file(rng: np.random.Generator, n: int, lo: float, hi: float,
+                 span: float = math.inf) -> list[float]:
+    """``n`` positions in ``[lo, hi]`` from the front one (within ``span`` of ``hi``) back
+    toward ``lo``, 0.9-1.2 m apart (at least 0.9 m wherever ``hi - lo >= 0.9 (n - 1)``)."""
+    first_lo = max(hi - span, lo + 0.9 * (n - 1))
+    out = [float(rng.uniform(first_lo, hi)) if first_lo < hi else hi]
+    for k in range(1, n):
+        out.append(max(out[-1] - float(rng.uniform(0.9, 1.2)), lo + 0.9 * (n - 1 - k)))
+    return out
+
+
+def _placed(name: str, rng: np.random.Generator, starts: list[tuple[float, float]],
+            goals: list[tuple[float, float]], walls: list[BoxObstacle],
+            box: tuple[float, float, float, float], side: float,
+            noise: NoiseSpec) -> ScenarioSpec:
+    """A scene laid out in a local frame whose bounding ``box`` (x_lo, x_hi, y_lo, y_hi) holds
+    it with its floor margins: moved to a random place where the box fits the arena, then
+    turned by a random multiple of 90 degrees and mirrored at random."""
+    half = side / 2.0
+    x_lo, x_hi, y_lo, y_hi = box
+    if x_hi - x_lo > side + 1e-9 or y_hi - y_lo > side + 1e-9:
+        raise ScenarioError(f"{name}: the scene needs {x_hi - x_lo:.2f} x {y_hi - y_lo:.2f} m "
+                            f"but the arena is {side:.2f} m; enlarge arena_side_m")
+    lo_x, lo_y = -half - x_lo, -half - y_lo
+    dx = float(rng.uniform(lo_x, max(half - x_hi, lo_x)))
+    dy = float(rng.uniform(lo_y, max(half - y_hi, lo_y)))
+    sy = _sign(rng)
+
+    def at(p: tuple[float, float]) -> tuple[float, float]:
+        return (p[0] + dx, sy * (p[1] + dy))
+
+    robots = tuple(_robot(at(a), at(b)) for a, b in zip(starts, goals, strict=True))
+    obstacles = tuple(BoxObstacle(at(o.center), o.half_size) for o in walls)
+    return _rotated(name, robots, obstacles, side, _quarter(rng), noise)

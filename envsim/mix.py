@@ -64,7 +64,7 @@ class MixEntry:
         if self.spec is not None:
             return self.spec
         assert self.generator is not None
-        return G.FAMILIES[self.generator](rng, **self.params)
+        return G.ALL_FAMILIES[self.generator](rng, **self.params)
 
     @property
     def max_robots(self) -> int:
@@ -241,7 +241,7 @@ def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
     if isinstance(name_or_path, ScenarioSpec) or str(name_or_path) in GENERATORS:
         return build_scenario(name_or_path, **kwargs)
     name = str(name_or_path)
-    if name in G.FAMILIES:
+    if name in G.ALL_FAMILIES:
         return SceneMix(name, (MixEntry(name, 1.0, name, G.check_params(name, kwargs, name)),))
     if name in builtin_mixes():
         name = str(SCENES_DIR / f"{name}.toml")
@@ -258,7 +258,7 @@ def build_source(name_or_path: str | Path | Source, **kwargs: Any) -> Source:
         return build_scenario(name, **kwargs)
     raise ScenarioError(
         f"unknown scenario {name!r}; allowed: {', '.join(GENERATORS)}, a family "
-        f"({', '.join(f for f in G.FAMILIES if f not in GENERATORS)}), a mix "
+        f"({', '.join(f for f in G.ALL_FAMILIES if f not in GENERATORS)}), a mix "
         f"({', '.join(builtin_mixes()) or 'none built in'}) or a path to a .toml file")
 
 
@@ -411,9 +411,9 @@ def entry_from_dict(s: Any, where: str, base_dir: Path | None = None) -> MixEntr
     label = s.pop("label", None)
     if "generator" in s:
         gen = s.pop("generator")
-        if gen not in G.FAMILIES:
+        if gen not in G.ALL_FAMILIES:
             raise ScenarioError(f"{where}: generator = {gen!r}; allowed: "
-                                f"{', '.join(G.FAMILIES)}")
+                                f"{', '.join(G.ALL_FAMILIES)}")
         params = G.check_params(gen, s, where)
         entry = MixEntry(str(label or gen), float(weight), gen, params)
         try:  # draw once now, so a range no episode can satisfy fails at load time

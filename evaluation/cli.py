@@ -70,11 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "runtime to crop or pad and resample (default: the policy's camera)")
     p.add_argument("--scenario", default=None,
                    help="square | circle | random, a scene family (swap | bottleneck | "
-                        "corridor | crossing), a mix (generalist) or a TOML scene or mix "
+                        "corridor | crossing | long_wall | dead_end | cul_de_sac), a mix "
+                        "(generalist, generalist_hard) or a TOML scene or mix "
                         "(default: the checkpoint's training scenario, square for baselines)")
     p.add_argument("--suite", default=None, metavar="NAME_OR_TOML",
                    help="evaluate every scene of a suite instead: a built-in one (standard | "
-                        "validation | tiny, in evaluation/suites/) or a suite TOML file")
+                        "validation | hard | circle_sweep | square | tiny, in "
+                        "evaluation/suites/) or a suite TOML file")
     p.add_argument("--split", choices=("validation", "test"), default=None,
                    help="--suite: run the suite's validation_seed or test_seed (default test)")
     p.add_argument("--scenes", default=None, metavar="LABEL,LABEL",

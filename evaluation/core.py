@@ -185,7 +185,7 @@ def _resolve_source(scenario: Any, n_robots: int | None, jitter: bool | None,
             raise EvaluationError("--jitter / --no-jitter do not apply to 'random' (a fresh "
                                   "layout every episode); allowed with: square | circle")
         return envsim.build_scenario(name, **kwargs)
-    families = [f for f in envsim.FAMILIES if f not in BUILTIN_SCENARIOS]
+    families = [f for f in envsim.ALL_FAMILIES if f not in BUILTIN_SCENARIOS]
     mixes = envsim.builtin_mixes()
     if name in families or name in mixes:
         if n_robots is not None or jitter is not None:
