@@ -56,6 +56,8 @@ def run(tag: str, args: list[str], workdir: Path, root: Path = ROOT,
     worktree), with ``env_extra`` in its environment."""
     run_dir = workdir / tag
     cmd = [sys.executable, "-m", "learner.main", *args, "--run-dir", str(run_dir), "--quiet"]
+    if "--no-release" in (root / "learner" / "main.py").read_text():
+        cmd.append("--no-release")  # a rate, not a policy (commits before it lack the flag)
     env = {**os.environ, "PYTHONPATH": str(root), **(env_extra or {})}
     out = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
     if out.returncode != 0:

@@ -51,10 +51,12 @@ the mean over all robot-steps; ``scene_mean_success_rate`` is the unweighted mea
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,11 +70,12 @@ from evaluation.evaluate import evaluate, resolve_policy
 SUITES_DIR = Path(__file__).parent / "suites"
 SPLITS = ("validation", "test")
 DEFAULT_GROUP = "core"
-_TOP_KEYS = {"name", "description", "validation_seed", "test_seed", "episodes", "max_steps",
-             "scene"}
+_TOP_KEYS = {"name", "description", "version", "validation_seed", "test_seed", "episodes",
+             "max_steps", "scene"}
 _SUITE_SCENE_KEYS = ("group", "episodes", "max_steps")  # the rest is an envsim mix entry
 
-__all__ = ["SPLITS", "Suite", "SuiteScene", "aggregate", "builtin_suites", "load_suite",
+__all__ = ["SPLITS", "Suite", "SuiteScene", "aggregate", "builtin_suites", "fingerprint",
+           "load_suite",
            "print_suite", "run_suite"]
 
 
@@ -102,6 +105,8 @@ class Suite:
     scenes: tuple[SuiteScene, ...]
     path: str | None = None
     description: str = ""
+    version: int = 1
+    raw: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
 
     def seed(self, split: str) -> int:
         if split not in SPLITS:
@@ -249,7 +254,25 @@ def suite_from_dict(raw: Mapping[str, Any], source: str = "<dict>",
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         raise EvaluationError(f"{source}: description = {desc!r} must be a string")
-    return Suite(name, val, test, tuple(out), source, desc)
+    version = _int(raw.get("version", 1), f"{source}: version", 1)
+    return Suite(name, val, test, tuple(out), source, desc, version, raw)
+
+
+def fingerprint(suite: str | Path | Suite) -> str:
+    """12 hex digits that change with anything that changes a suite's episodes (its fields,
+    seeds, scenes; the files its scenes name, by content), so a cached result is reused only
+    for the same suite version."""
+    st = load_suite(suite)
+    if st.raw is None:
+        raise EvaluationError(f"suite {st.name!r} was not read from a file or dict; it has "
+                              "no fingerprint")
+    h = hashlib.sha256(json.dumps(st.raw, sort_keys=True, default=str).encode())
+    base = Path(st.path).parent if st.path else Path.cwd()
+    for sc in st.raw.get("scene", []):
+        for v in sc.values() if isinstance(sc, Mapping) else ():
+            if isinstance(v, str) and v.endswith(".toml") and (base / v).is_file():
+                h.update((base / v).read_bytes())  # a scene file's content, not its name
+    return h.hexdigest()[:12]
 
 
 def _scene(s: Mapping[str, Any], where: str, episodes: int, max_steps: int,

@@ -369,6 +369,13 @@ class RunConfig:
     eval_episodes: int = _f(0, "episodes per validation scene; 0 = the suite's", "int",
                             lo=0, hi=100_000)
     eval_envs: int = _f(4, "envs stepped together per validation scene", "int", lo=1, hi=256)
+    release_suite: str = _f("standard", "the suite of the release step that ends the run "
+                            "(python -m learner.release): its validation split picks the "
+                            "policy, its test split scores it; a built-in name or a suite "
+                            "TOML path", "str")
+    release_episodes: int = _f(20, "episodes per scene when the release step scores its "
+                               "candidates on the validation split; 0 = the suite's", "int",
+                               lo=0, hi=100_000)
     init_from: str = _f("", "start a new run from these policy weights (an exported policy, a "
                         "checkpoint or a run dir): the network only; the optimizer, counters, "
                         "learning-rate schedule and curriculum start fresh (fine-tuning); "

@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--device", choices=C.DEVICES, help=h("run", "device"))
     g.add_argument("--checkpoint-every", type=int, help=h("run", "checkpoint_every"))
     g.add_argument("--quiet", action="store_true", help="no progress output")
+    g.add_argument("--no-release", action="store_true",
+                   help="end without the release step (python -m learner.release RUN_DIR "
+                        "makes it later)")
     g = p.add_argument_group("cluster")
     g.add_argument("--address", metavar="auto|HOST:PORT", help=h("run", "address"))
     g.add_argument("--mujoco-gl", choices=(*C.GL_BACKENDS, C.NONE), help=h("run", "mujoco_gl"))
@@ -178,14 +181,17 @@ def validate(argv: list[str] | None = None):
     if cfg.run.mujoco_gl is not None:  # an explicit choice wins; else the user's or envsim's
         os.environ["MUJOCO_GL"] = cfg.run.mujoco_gl  # (before envsim imports mujoco)
     env_cfg, spec = C.build_env(cfg.env)
-    if cfg.run.eval_every:
+    suites = ([("eval_suite", cfg.run.eval_suite)] if cfg.run.eval_every else []) + \
+        ([] if args.no_release else [("release_suite", cfg.run.release_suite)])
+    if suites:  # a bad suite fails now, not after hours of training
         from evaluation.core import EvaluationError
         from evaluation.suite import load_suite
 
-        try:
-            load_suite(cfg.run.eval_suite)
-        except EvaluationError as e:
-            raise C.ConfigError(f"run.eval_suite = {cfg.run.eval_suite!r}: {e}") from None
+        for key, name in suites:
+            try:
+                load_suite(name)
+            except EvaluationError as e:
+                raise C.ConfigError(f"run.{key} = {name!r}: {e}") from None
     from learner.trainer import resolve_device
 
     device = resolve_device(cfg.run.device)
@@ -437,7 +443,25 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['wall_s']:.1f} s; bad batches {summary['bad_batches']}, stale "
           f"{summary['stale_batches']}, actor restarts {summary['actor_restarts']}; "
           f"run dir {cfg.run.run_dir}", flush=True)
-    return 0
+    if trainer.stop_requested:
+        print(f"[stopped] continue with --resume --run-dir {cfg.run.run_dir}, or release "
+              f"what it has with python -m learner.release {cfg.run.run_dir}", file=sys.stderr)
+        return 0
+    if args.no_release:
+        return 0
+    return release_step(cfg.run.run_dir)
+
+
+def release_step(run_dir: str) -> int:
+    """The run's release, in a fresh interpreter: the trainer's memory and Ray are gone by then."""
+    import subprocess
+
+    print(f"[release] python -m learner.release {run_dir}", file=sys.stderr, flush=True)
+    rc = subprocess.call([sys.executable, "-m", "learner.release", run_dir])
+    if rc != 0:
+        print(f"[release] failed (exit {rc}); the training is complete and kept: run python -m "
+              f"learner.release {run_dir} again once the cause above is fixed", file=sys.stderr)
+    return rc
 
 
 if __name__ == "__main__":

@@ -106,7 +106,7 @@ def plot_trajectories(batches: list, out: Path, arena_side_m: float) -> None:
     _save(fig, out / "trajectories.png")
 
 
-def plot_curves(rows: list[dict], out: Path) -> None:
+def plot_curves(rows: list[dict], out: Path, name: str = "training_curves.png") -> None:
     rows = [r for r in rows if not r.get("eval_only")]  # training numbers only
     fig = Figure(figsize=(10, 6))
     axes = fig.subplots(2, 2)
@@ -124,7 +124,26 @@ def plot_curves(rows: list[dict], out: Path) -> None:
         else:
             _empty(ax, "updates")
         ax.set(xlabel="agent-steps", ylabel=label)
-    _save(fig, out / "training_curves.png")
+    _save(fig, out / name)
+
+
+def plot_validation(rows: list[dict], path: Path) -> None:
+    """The periodic validation's score, success and collision rates against agent-steps."""
+    rows = [r for r in rows if r.get("eval/score") is not None]
+    fig = Figure(figsize=(12, 3.6))
+    axes = fig.subplots(1, 3)
+    panels = [("eval/score", "validation score (mean success over scenes)"),
+              ("eval/success_rate", "validation success"),
+              ("eval/collision_rate", "validation collisions")]
+    for ax, (k, label) in zip(axes, panels, strict=True):
+        if rows:
+            ax.plot([r["agent_steps"] for r in rows], [r.get(k, np.nan) for r in rows],
+                    marker="o")
+            ax.set_ylim(0, 1)
+        else:
+            _empty(ax, "validations")
+        ax.set(xlabel="agent-steps", title=label)
+    _save(fig, path)
 
 
 def plot_all(out: str | Path, log: EpisodeLog, last_batches: list, metrics: list[dict],

@@ -29,7 +29,7 @@ def tiny_args() -> list[str]:
     """``learner.main`` flags for a serial run of a few 16-row updates on the square, a
     checkpoint every update and no validation (add ``--run-dir`` and ``--total-steps``)."""
     return ["--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "4",
-            "--update-agent-steps", "16", "--quiet", "--checkpoint-every", "1",
+            "--update-agent-steps", "16", "--quiet", "--checkpoint-every", "1", "--no-release",
             "--set", "ppo.minibatches=2", "--set", "ppo.epochs=1", "--set", "run.eval_every=0",
             "--set", "env.scenario=square"]
 

@@ -149,7 +149,8 @@ def test_cli_resume_continues_counters_in_process(tmp_path, capsys):
     run_dir = tmp_path / "run"
     args = ["--actors", "0", "--envs-per-actor", "1", "--fragment-steps", "4",
             "--update-agent-steps", "16", "--run-dir", str(run_dir), "--quiet",
-            "--checkpoint-every", "1", "--set", "ppo.minibatches=2", "--set", "ppo.epochs=1"]
+            "--checkpoint-every", "1", "--no-release", "--set", "ppo.minibatches=2",
+            "--set", "ppo.epochs=1"]
     assert main([*args, "--total-steps", "32"]) == 0
     rows = RunDir(run_dir).read_metrics()
     assert [r["update"] for r in rows] == [1, 2]

@@ -121,8 +121,9 @@ class LearnerRun:
         self.log = log
         env = {**(env or os.environ), "PYTHONPATH": str(ROOT), "RAY_DEDUP_LOGS": "0"}
         with open(log, "w") as out:
-            self.proc = subprocess.Popen([sys.executable, "-m", "learner.main", *args],
-                                         cwd=ROOT, env=env, stdout=out,
+            # a rate or a fault under test, not a policy: no release step
+            self.proc = subprocess.Popen([sys.executable, "-m", "learner.main", *args,
+                                          "--no-release"], cwd=ROOT, env=env, stdout=out,
                                          stderr=subprocess.STDOUT)
         self.pid = self.proc.pid
         self.spawned: dict[int, int] = {}  # every descendant seen (pid -> start time)

@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_DEDUP_LOGS": "0"}
-    return subprocess.run([sys.executable, "-m", "learner.main", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "learner.main", *args, "--no-release"],
+                          cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
