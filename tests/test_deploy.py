@@ -1,7 +1,9 @@
 """deploy/: every file parses and carries the settings the docs promise.
 
-The fast tests read the files (YAML, Dockerfile, shell) and run the scripts'
-argument handling, which stops before any Ray process starts. The slow test
+The fast tests read the files (YAML, Dockerfile, shell), validate cluster.yaml
+against the pinned Ray's autoscaler schema and the KubeRay manifests against
+KubeRay's CRDs (tests/fixtures/kuberay/), and run the scripts' argument handling,
+which stops before any Ray process starts. The slow test
 starts a real head and a real worker with deploy/start-*.sh on this machine,
 each in its own temp dir on free ports, checks the cluster, and stops exactly
 the two process groups it started (never `ray stop`, which would end every
@@ -10,6 +12,10 @@ Ray process of the user on the machine).
 
 from __future__ import annotations
 
+import copy
+import functools
+import gzip
+import hashlib
 import json
 import os
 import random
@@ -257,6 +263,444 @@ def test_rayjob_manifest():
     # The operator makes the token Secret and polls the job with it.
     assert cluster["authOptions"]["mode"] == "token"
     check_cluster_spec(cluster)
+
+
+# --- the KubeRay manifests against KubeRay's own CRDs ---------------------------------
+#
+# No Kubernetes here, so the API server's check of a custom resource is done by hand: the
+# `v1` schema of KubeRay's CRD (the files the operator installs, kept gzipped and byte for
+# byte in tests/fixtures/kuberay/) turned into JSON Schema and run with jsonschema, as
+# strictly as `kubectl apply --validate=strict`: an unknown field anywhere is an error.
+
+KUBERAY_FIXTURES = REPO / "tests" / "fixtures" / "kuberay"
+# The KubeRay releases checked: the oldest deploy/README.md allows (>= 1.6; 1.6's latest
+# patch) and the newest. Each: the tag's commit and the git blob id of each CRD file
+# (ray-operator/config/crd/bases/...); tests/fixtures/kuberay/regenerate.sh prints both.
+KUBERAY_CRDS = {
+    "v1.6.2": ("598eb66aa077c55ae04fa87b192238a3ec184e88", {
+        "ray.io_rayclusters.yaml": "2f432d40d9cc90132d6107264260e966f503ceb7",
+        "ray.io_rayjobs.yaml": "3faf478c0ac3cec0d2cea389ac9182c5adb9c464",
+    }),
+    "v1.7.0": ("59d663aeec13760646da3db9c1cf8cfe883e30b7", {
+        "ray.io_rayclusters.yaml": "ff0be58ada3bd457605eff1f258c16df21e61e21",
+        "ray.io_rayjobs.yaml": "c7d3f081af8cf08c256a8c33a0c3b6ea28b816a0",
+    }),
+}
+KUBERAY_MANIFESTS = {  # kind: (the manifest under deploy/, its CRD file)
+    "RayCluster": ("kuberay/raycluster.yaml", "ray.io_rayclusters.yaml"),
+    "RayJob": ("kuberay/rayjob.yaml", "ray.io_rayjobs.yaml"),
+}
+INT_FORMATS = {"int32": (-(2**31), 2**31 - 1), "int64": (-(2**63), 2**63 - 1)}
+# The keywords a structural OpenAPI v3 schema (apiextensions.k8s.io/v1) may use. Any other
+# is an error, so a newer CRD cannot slip a rule past this check unread.
+PLAIN_KEYWORDS = {"type", "required", "enum", "default", "pattern", "format", "minimum", "maximum",
+                  "minLength", "maxLength", "minItems", "maxItems", "minProperties",
+                  "maxProperties", "multipleOf", "uniqueItems"}
+IGNORED_KEYWORDS = {"description", "example", "title", "externalDocs",
+                    "x-kubernetes-map-type"}
+K8S_KEYWORDS = {"x-kubernetes-preserve-unknown-fields", "x-kubernetes-int-or-string",
+                "x-kubernetes-embedded-resource", "x-kubernetes-list-type",
+                "x-kubernetes-list-map-keys", "x-kubernetes-validations"}
+SCHEMA_KEYWORDS = {"properties", "items", "additionalProperties", "anyOf", "allOf", "oneOf",
+                   "not", "nullable", "exclusiveMinimum", "exclusiveMaximum"}
+# metav1.ObjectMeta, which the API server checks for every object (a CRD's schema says
+# only `metadata: {type: object}`).
+OBJECT_META = {
+    "type": "object",
+    "additionalProperties": False,
+    "anyOf": [{"required": ["name"]}, {"required": ["generateName"]}],
+    "properties": {
+        **{k: {"type": "string"} for k in (
+            "name", "generateName", "namespace", "selfLink", "uid", "resourceVersion",
+            "creationTimestamp", "deletionTimestamp")},
+        "generation": {"type": "integer", "format": "int64"},
+        "deletionGracePeriodSeconds": {"type": "integer", "format": "int64"},
+        "labels": {"type": "object", "additionalProperties": {"type": "string"}},
+        "annotations": {"type": "object", "additionalProperties": {"type": "string"}},
+        "finalizers": {"type": "array", "items": {"type": "string"}},
+        "ownerReferences": {"type": "array", "items": {
+            "type": "object", "required": ["apiVersion", "kind", "name", "uid"],
+            "additionalProperties": False,
+            "properties": {**{k: {"type": "string"} for k in ("apiVersion", "kind", "name",
+                                                               "uid")},
+                           "controller": {"type": "boolean"},
+                           "blockOwnerDeletion": {"type": "boolean"}}}},
+        "managedFields": {"type": "array", "items": {"type": "object"}},
+    },
+}
+
+
+class StrictLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping: kubectl's strict
+    validation reports a duplicate field, where yaml.safe_load keeps the last silently."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, str) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark,
+                    f"found duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def load_manifest(rel: str) -> dict:
+    with open(DEPLOY / rel) as f:
+        docs = [d for d in yaml.load_all(f, Loader=StrictLoader) if d is not None]
+    assert len(docs) == 1 and isinstance(docs[0], dict), f"{rel}: one YAML mapping expected"
+    return docs[0]
+
+
+def git_blob_id(data: bytes) -> str:
+    """What `git hash-object` prints for a file holding ``data``."""
+    return hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
+
+
+@functools.cache
+def crd_document(release: str, name: str) -> dict:
+    data = gzip.decompress((KUBERAY_FIXTURES / release / f"{name}.gz").read_bytes())
+    return yaml.load(data, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+
+
+def crd_json_schema(node: dict) -> dict:
+    """One node of a CRD's structural OpenAPI v3 schema as JSON Schema (2020-12), as strict
+    as the API server with `--validate=strict`:
+
+    * an object without ``additionalProperties`` or ``x-kubernetes-preserve-unknown-fields``
+      takes only the fields its ``properties`` lists (the API server would prune any other:
+      an unknown field); one with ``x-kubernetes-preserve-unknown-fields`` takes any field,
+      and still checks the ones it lists;
+    * ``x-kubernetes-int-or-string``: an integer or a string (KubeRay's CRDs also spell it
+      as ``anyOf``; a ``pattern`` beside it, the resource-quantity one, applies to strings);
+    * ``x-kubernetes-embedded-resource``: ``apiVersion``, ``kind`` and ``metadata`` allowed,
+      ``apiVersion`` and ``kind`` required;
+    * ``nullable: true`` also takes null; elsewhere null is refused (the API server would
+      drop it: in a manifest it is a mistake);
+    * ``format`` int32 / int64: the integer's range (``crd_format_checker``); other formats
+      as jsonschema's checker for them, none if it has none (the API server ignores unknown
+      formats);
+    * ``x-kubernetes-list-type`` set / map: items, or their map keys, unique;
+    * ``x-kubernetes-validations`` (CEL) is not evaluated here: a rule other than a
+      transition rule (``oldSelf``, checked on update only) is an error wherever a manifest
+      sets the field, so no manifest passes a rule unchecked.
+    """
+    unknown = set(node) - PLAIN_KEYWORDS - IGNORED_KEYWORDS - K8S_KEYWORDS - SCHEMA_KEYWORDS
+    if unknown:
+        raise ValueError(f"CRD schema keyword(s) this check does not handle: {sorted(unknown)}")
+    out = {k: v for k, v in node.items() if k in PLAIN_KEYWORDS}
+    if "properties" in node:
+        out["properties"] = {k: crd_json_schema(v) for k, v in node["properties"].items()}
+    for kw in ("items", "not"):
+        if kw in node:
+            out[kw] = crd_json_schema(node[kw])
+    for kw in ("anyOf", "allOf", "oneOf"):
+        if kw in node:
+            out[kw] = [crd_json_schema(s) for s in node[kw]]
+    extra = node.get("additionalProperties")
+    if extra is not None:
+        out["additionalProperties"] = crd_json_schema(extra) if isinstance(extra, dict) else extra
+    for kw, bound in (("exclusiveMinimum", "minimum"), ("exclusiveMaximum", "maximum")):
+        if node.get(kw) is True:  # OpenAPI 3.0's boolean form
+            if bound in out:
+                out[kw] = out.pop(bound)
+        elif kw in node and node[kw] is not False:
+            out[kw] = node[kw]
+    for kw in ("x-kubernetes-list-type", "x-kubernetes-list-map-keys",
+               "x-kubernetes-validations"):
+        if kw in node:
+            out[kw] = node[kw]  # checked by crd_validator's own keywords
+    if node.get("x-kubernetes-int-or-string") and "type" not in node and "anyOf" not in node:
+        out["anyOf"] = [{"type": "integer"}, {"type": "string"}]
+    if node.get("x-kubernetes-embedded-resource"):
+        props = out.setdefault("properties", {})
+        props.setdefault("apiVersion", {"type": "string"})
+        props.setdefault("kind", {"type": "string"})
+        props.setdefault("metadata", OBJECT_META)
+        out["required"] = sorted({*out.get("required", ()), "apiVersion", "kind"})
+    is_object = out.get("type") == "object" or "properties" in out
+    if (is_object and "additionalProperties" not in out
+            and node.get("x-kubernetes-preserve-unknown-fields") is not True):
+        out["additionalProperties"] = False
+    if node.get("nullable") is True:
+        out = {"anyOf": [{"type": "null"}, out]}
+    return out
+
+
+def _check_list_type(validator, list_type, instance, schema):
+    if not validator.is_type(instance, "array"):
+        return
+    if list_type == "set":
+        keys = [json.dumps(item, sort_keys=True) for item in instance]
+    elif list_type == "map":
+        names = schema.get("x-kubernetes-list-map-keys", [])
+        fields = schema.get("items", {}).get("properties", {})
+        keys = [json.dumps([item.get(k, fields.get(k, {}).get("default")) for k in names])
+                if isinstance(item, dict) else None for item in instance]
+    else:  # atomic
+        return
+    for i, key in enumerate(keys):
+        if key is not None and key in keys[:i]:
+            first = keys.index(key)
+            yield jsonschema_module().ValidationError(
+                f"item {i} repeats item {first}'s "
+                f"{'value' if list_type == 'set' else 'keys ' + key} "
+                f"(x-kubernetes-list-type: {list_type})")
+
+
+def _check_cel(validator, rules, instance, schema):
+    for rule in rules:
+        if "oldSelf" not in rule["rule"]:
+            yield jsonschema_module().ValidationError(
+                f"CEL rule not evaluated by this test: {rule['rule']!r} "
+                f"({rule.get('message', '')}); check it, then teach crd_validator to")
+
+
+def jsonschema_module():
+    return pytest.importorskip("jsonschema")
+
+
+@functools.cache
+def crd_format_checker():
+    js = jsonschema_module()
+    checker = js.FormatChecker()
+    for fmt, (lo, hi) in INT_FORMATS.items():
+        checker.checks(fmt)(lambda v, lo=lo, hi=hi: not isinstance(v, int) or lo <= v <= hi)
+    return checker
+
+
+@functools.cache
+def crd_validator_class():
+    js = jsonschema_module()
+    return js.validators.extend(js.Draft202012Validator, {
+        "x-kubernetes-list-type": _check_list_type,
+        "x-kubernetes-validations": _check_cel,
+    })
+
+
+def schema_validator(schema: dict):
+    return crd_validator_class()(schema, format_checker=crd_format_checker())
+
+
+@functools.cache
+def crd_validator(release: str, kind: str):
+    """The validator of a whole ``kind`` object (apiVersion, kind, metadata, spec) by the
+    ``v1`` schema of that KubeRay release's CRD."""
+    crd = crd_document(release, KUBERAY_MANIFESTS[kind][1])
+    assert crd["kind"] == "CustomResourceDefinition" and crd["spec"]["names"]["kind"] == kind
+    (v1,) = [v for v in crd["spec"]["versions"] if v["name"] == "v1"]
+    assert v1["served"] and v1["storage"], f"{release} {kind}: v1 not the served storage version"
+    schema = crd_json_schema(v1["schema"]["openAPIV3Schema"])
+    schema["properties"].update(apiVersion={"const": f"{crd['spec']['group']}/v1"},
+                                kind={"const": kind}, metadata=OBJECT_META)
+    schema["required"] = sorted({*schema.get("required", ()), "apiVersion", "kind", "metadata"})
+    crd_validator_class().check_schema(schema)
+    return schema_validator(schema)
+
+
+def json_path(parts) -> str:
+    """``$.spec.workerGroupSpecs[0].rayStartParams['num-cpus']``: a JSONPath of keys and
+    indexes (jsonschema's own ``json_path`` spells it so from 4.2x, older ones differ)."""
+    out = "$"
+    for p in parts:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        elif re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", p):
+            out += f".{p}"
+        else:
+            out += "['" + p.replace("\\", "\\\\").replace("'", "\\'") + "']"
+    return out
+
+
+def schema_errors(validator, doc: dict) -> list[str]:
+    """Every error, as "JSON path: message"; an unknown field as "$.path.field: unknown
+    field" (what `kubectl apply --validate=strict` would name)."""
+    out = []
+    for e in validator.iter_errors(doc):
+        where = [*e.absolute_path]
+        if e.validator == "additionalProperties" and e.validator_value is False:
+            known = e.schema.get("properties", {})
+            out += [f"{json_path([*where, k])}: unknown field" for k in e.instance
+                    if k not in known]
+        else:
+            out.append(f"{json_path(where)}: {e.message}")
+    return sorted(out)
+
+
+def crd_errors(doc: dict, release: str, kind: str) -> list[str]:
+    return schema_errors(crd_validator(release, kind), doc)
+
+
+def test_kuberay_crd_fixtures_are_the_released_files():
+    readme = (KUBERAY_FIXTURES / "README.md").read_text()
+    assert "Apache License" in readme and "regenerate.sh" in readme
+    deploy_readme = (DEPLOY / "README.md").read_text()
+    for release, (commit, blobs) in KUBERAY_CRDS.items():
+        assert release in readme and commit in readme, release
+        assert f"KubeRay {release}" in deploy_readme, f"deploy/README.md does not name {release}"
+        for name, blob in blobs.items():
+            data = gzip.decompress((KUBERAY_FIXTURES / release / f"{name}.gz").read_bytes())
+            assert git_blob_id(data) == blob, f"{release}/{name} is not KubeRay's file"
+            assert blob in readme, f"README.md does not list {release}/{name}'s blob {blob}"
+    stored = sorted(p.relative_to(KUBERAY_FIXTURES).as_posix()
+                    for p in KUBERAY_FIXTURES.rglob("*.gz"))
+    assert stored == sorted(f"{r}/{n}.gz" for r, (_, b) in KUBERAY_CRDS.items() for n in b)
+    assert sum((KUBERAY_FIXTURES / p).stat().st_size for p in stored) < 1_000_000
+
+
+@pytest.mark.parametrize("release", KUBERAY_CRDS)
+@pytest.mark.parametrize("kind", KUBERAY_MANIFESTS)
+def test_kuberay_manifest_passes_its_crd_strictly(kind: str, release: str):
+    rel = KUBERAY_MANIFESTS[kind][0]
+    doc = load_manifest(rel)
+    assert "status" not in doc, f"{rel} sets status, which the operator owns"
+    assert crd_errors(doc, release, kind) == [], f"{rel} against KubeRay {release}'s CRD"
+
+
+DELETE = object()
+HEAD_CONTAINER = ("headGroupSpec", "template", "spec", "containers", 0)
+# (kind, changes as (path under the object, new value or DELETE), the JSON path every
+# error must name, words one of them must hold)
+KUBERAY_MISTAKES = {
+    "misspelled-field": ("RayCluster", [(("spec", "rayVersion"), DELETE),
+                                        (("spec", "rayVersoin"), "2.61.0")],
+                         "$.spec.rayVersoin", "unknown field"),
+    "replicas-as-list": ("RayCluster", [(("spec", "workerGroupSpecs", 0, "replicas"), [2])],
+                         "$.spec.workerGroupSpecs[0].replicas", "is not of type 'integer'"),
+    "replicas-past-int32": ("RayCluster",
+                            [(("spec", "workerGroupSpecs", 0, "replicas"), 2**31)],
+                            "$.spec.workerGroupSpecs[0].replicas", "int32"),
+    "misspelled-deep-field": ("RayJob", [(("spec", "rayClusterSpec", *HEAD_CONTAINER,
+                                           "imagePullPolcy"), "Always")],
+                              "$.spec.rayClusterSpec.headGroupSpec.template.spec.containers[0]"
+                              ".imagePullPolcy", "unknown field"),
+    "rayjob-replicas-as-list": ("RayJob", [(("spec", "rayClusterSpec", "workerGroupSpecs", 0,
+                                             "replicas"), [2])],
+                                "$.spec.rayClusterSpec.workerGroupSpecs[0].replicas",
+                                "is not of type 'integer'"),
+    "cpu-not-a-quantity": ("RayCluster", [(("spec", *HEAD_CONTAINER, "resources", "limits",
+                                            "cpu"), "four")],
+                           "$.spec.headGroupSpec.template.spec.containers[0].resources.limits"
+                           ".cpu", "does not match"),
+    "cpu-as-list": ("RayCluster", [(("spec", *HEAD_CONTAINER, "resources", "limits", "cpu"),
+                                    [4])],
+                    "$.spec.headGroupSpec.template.spec.containers[0].resources.limits.cpu",
+                    "is not valid under any of the given schemas"),
+    "start-param-not-a-string": ("RayCluster", [(("spec", "headGroupSpec", "rayStartParams",
+                                                  "num-cpus"), 0)],
+                                 "$.spec.headGroupSpec.rayStartParams['num-cpus']",
+                                 "is not of type 'string'"),
+    "auth-mode-not-in-enum": ("RayJob", [(("spec", "rayClusterSpec", "authOptions", "mode"),
+                                          "tokens")],
+                              "$.spec.rayClusterSpec.authOptions.mode", "is not one of"),
+    "container-without-name": ("RayCluster", [(("spec", *HEAD_CONTAINER, "name"), DELETE)],
+                               "$.spec.headGroupSpec.template.spec.containers[0]",
+                               "'name' is a required property"),
+    "env-name-twice": ("RayCluster", [(("spec", *HEAD_CONTAINER, "env", 3),
+                                       {"name": "MUJOCO_GL", "value": "osmesa"})],
+                       "$.spec.headGroupSpec.template.spec.containers[0].env",
+                       '["MUJOCO_GL"]'),
+    "null-field": ("RayCluster", [(("spec", "rayVersion"), None)], "$.spec.rayVersion",
+                   "None is not of type 'string'"),
+    "old-api-version": ("RayJob", [(("apiVersion",), "ray.io/v1alpha1")], "$.apiVersion",
+                        "'ray.io/v1' was expected"),
+    "misspelled-metadata": ("RayJob", [(("metadata", "lables"), {"a": "b"})],
+                            "$.metadata.lables", "unknown field"),
+    "cel-guarded-field": ("RayCluster", [(("spec", "managedBy"), "ray.io/kuberay-operator")],
+                          "$.spec.managedBy", "CEL rule not evaluated"),
+}
+
+
+def with_changes(doc: dict, changes) -> dict:
+    doc = copy.deepcopy(doc)
+    for path, value in changes:
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        if value is DELETE:
+            del node[path[-1]]
+        elif isinstance(node, list) and path[-1] == len(node):
+            node.append(value)
+        else:
+            node[path[-1]] = value
+    return doc
+
+
+@pytest.mark.parametrize("release", KUBERAY_CRDS)
+@pytest.mark.parametrize("mistake", KUBERAY_MISTAKES)
+def test_kuberay_crd_check_names_the_path_of_each_mistake(mistake: str, release: str):
+    kind, changes, path, words = KUBERAY_MISTAKES[mistake]
+    doc = with_changes(load_manifest(KUBERAY_MANIFESTS[kind][0]), changes)
+    errors = crd_errors(doc, release, kind)
+    assert errors, f"{mistake}: no error"
+    assert all(e.startswith(path + ":") for e in errors), errors
+    assert any(words in e for e in errors), errors
+
+
+@pytest.mark.parametrize("release", KUBERAY_CRDS)
+@pytest.mark.parametrize("cpu", [4, "4", "500m", "1.5"])
+def test_kuberay_crd_check_takes_int_or_string_quantities(cpu, release: str):
+    doc = load_manifest("kuberay/raycluster.yaml")
+    doc = with_changes(doc, [(("spec", *HEAD_CONTAINER, "resources", "limits", "cpu"), cpu)])
+    assert crd_errors(doc, release, "RayCluster") == []
+
+
+def test_crd_schema_conversion_handles_the_openapi_extensions():
+    """The extensions KubeRay's CRDs use (int-or-string, list types, formats), and those a
+    newer CRD may bring (preserve-unknown-fields, embedded resources, nullable)."""
+    item = {"type": "object", "required": ["port"],
+            "properties": {"port": {"type": "integer"},
+                           "protocol": {"type": "string", "default": "TCP"}}}
+    validator = schema_validator(crd_json_schema({"type": "object", "properties": {
+        "open": {"type": "object", "x-kubernetes-preserve-unknown-fields": True,
+                 "properties": {"a": {"type": "string"}}},
+        "anything": {"x-kubernetes-preserve-unknown-fields": True},
+        "closed": {"type": "object", "properties": {"a": {"type": "string"}}},
+        "empty": {"type": "object"},
+        "map": {"type": "object", "additionalProperties": {"type": "string"}},
+        "port": {"x-kubernetes-int-or-string": True},
+        "n": {"type": "integer", "format": "int32"},
+        "big": {"type": "integer", "format": "int64"},
+        "maybe": {"type": "string", "nullable": True},
+        "tags": {"type": "array", "items": {"type": "string"}, "x-kubernetes-list-type": "set"},
+        "ports": {"type": "array", "items": item, "x-kubernetes-list-type": "map",
+                  "x-kubernetes-list-map-keys": ["port", "protocol"]},
+        "pod": {"type": "object", "x-kubernetes-embedded-resource": True,
+                "x-kubernetes-preserve-unknown-fields": True},
+    }}))
+    good = {"open": {"a": "x", "b": {"c": [1]}}, "anything": [1, {"x": None}], "closed": {"a": "x"},
+            "empty": {}, "map": {"k": "v"}, "port": 8080, "n": 2**31 - 1, "big": 2**40,
+            "maybe": None, "tags": ["a", "b"],
+            "ports": [{"port": 1}, {"port": 1, "protocol": "UDP"}],
+            "pod": {"apiVersion": "v1", "kind": "Pod", "metadata": {"name": "p"}, "spec": {}}}
+    assert schema_errors(validator, good) == []
+    assert schema_errors(validator, {**good, "port": "http"}) == []
+    bad = {
+        "open": ({"a": 1}, "$.open.a: 1 is not of type 'string'"),
+        "closed": ({"a": "x", "b": 1}, "$.closed.b: unknown field"),
+        "empty": ({"x": 1}, "$.empty.x: unknown field"),
+        "map": ({"k": 1}, "$.map.k: 1 is not of type 'string'"),
+        "port": (1.5, "$.port: 1.5 is not valid under any of the given schemas"),
+        "n": (2**31, "$.n: 2147483648 is not a 'int32'"),
+        "tags": (["a", "a"], "$.tags: item 1 repeats item 0's value"),
+        "ports": ([{"port": 1}, {"port": 1, "protocol": "TCP"}],
+                  "$.ports: item 1 repeats item 0's keys [1, \"TCP\"]"),
+        "pod": ({"spec": {}}, "$.pod: 'apiVersion' is a required property"),
+    }
+    for field, (value, message) in bad.items():
+        errors = schema_errors(validator, {**good, field: value})
+        assert any(e.startswith(message) for e in errors), (field, errors)
+    assert schema_errors(validator, {**good, "extra": 1}) == ["$.extra: unknown field"]
+    with pytest.raises(ValueError, match="x-kubernetes-new-rule"):
+        crd_json_schema({"type": "object", "x-kubernetes-new-rule": True})
+
+
+def test_strict_yaml_loader_refuses_a_duplicate_key():
+    text = "spec:\n  rayVersion: '2.61.0'\n  rayVersion: '2.60.0'\n"
+    assert yaml.safe_load(text) == {"spec": {"rayVersion": "2.60.0"}}  # silently the last
+    with pytest.raises(yaml.constructor.ConstructorError, match="duplicate key 'rayVersion'"):
+        yaml.load(text, Loader=StrictLoader)
 
 
 # --- Dockerfile ------------------------------------------------------------------

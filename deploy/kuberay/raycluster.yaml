@@ -1,7 +1,7 @@
 # A long-lived depthswarm RayCluster for KubeRay >= 1.6 (ray.io/v1) running Ray
 # 2.61.0, the version pyproject.toml pins. Submit runs to it with deploy/submit.sh
-# through a port-forward. tests/test_deploy.py checks its structure (no Kubernetes or
-# KubeRay CRD schema is available offline to validate it against).
+# through a port-forward. tests/test_deploy.py validates it strictly against the
+# RayCluster CRDs of KubeRay v1.6.2 and v1.7.0 (tests/fixtures/kuberay/).
 #
 # The image: docker build -f deploy/Dockerfile -t REGISTRY/depthswarm:0.1.0 . && docker push ...
 # The token, once per namespace (the same token for every Ray container and for

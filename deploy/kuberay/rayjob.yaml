@@ -2,8 +2,8 @@
 # RayCluster, submits the entrypoint, and deletes the cluster when it finishes.
 #
 # For KubeRay >= 1.6 and Ray 2.61.0, the version pyproject.toml pins;
-# tests/test_deploy.py checks its structure (no KubeRay CRD schema is available
-# offline to validate it against).
+# tests/test_deploy.py validates it strictly against the RayJob CRDs of KubeRay
+# v1.6.2 and v1.7.0 (tests/fixtures/kuberay/).
 #
 # Token auth here uses spec.rayClusterSpec.authOptions: the operator creates a
 # Kubernetes Secret holding a random token, named after the RayCluster it
