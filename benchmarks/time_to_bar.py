@@ -26,7 +26,7 @@ from _report import append_row, machine  # noqa: E402
 
 def first_at_bar(run_dir: Path) -> dict | None:
     """The first metrics row whose validation meets the bar on every scene, or None."""
-    from evaluation.select import BAR, STRESS
+    from evaluation.select import STRESS, misses
     from evaluation.suite import load_suite
     from learner import config as C
 
@@ -39,14 +39,15 @@ def first_at_bar(run_dir: Path) -> dict | None:
             continue
         if "eval/score" not in row:
             continue
-        rates = {x: (row.get(f"eval/{x}/success_rate"), row.get(f"eval/{x}/collision_rate"))
-                 for x in groups}
-        if any(s is None or c is None for s, c in rates.values()):
+        scenes = {x: {"group": g, "success_rate": row.get(f"eval/{x}/success_rate"),
+                      "collision_rate": row.get(f"eval/{x}/collision_rate")}
+                  for x, g in groups.items()}
+        if any(r["success_rate"] is None or r["collision_rate"] is None
+               for r in scenes.values()):
             continue
-        core = [v for x, v in rates.items() if groups[x] != STRESS]
-        stress = [s for x, (s, _) in rates.items() if groups[x] == STRESS]
-        if all(s >= BAR["success"] and c <= BAR["collision"] for s, c in core) and (
-                not stress or sum(stress) / len(stress) >= BAR["stress_success"]):
+        stress = [r["success_rate"] for r in scenes.values() if r["group"] == STRESS]
+        pooled = {STRESS: {"success_rate": sum(stress) / len(stress)}} if stress else {}
+        if not misses({"scenes": scenes, "groups": pooled}):  # the release's own bar
             return row
     return None
 
