@@ -273,9 +273,10 @@ def test_the_hard_suite_has_every_class_with_its_own_seeds():
 
 def test_the_hard_training_mix_draws_every_hard_class():
     mix = build_source("generalist_hard")
-    assert isinstance(mix, envsim.SceneMix) and mix.max_robots == 20
+    assert isinstance(mix, envsim.SceneMix) and mix.max_robots == 50  # the crowd circles
     labels = {e.label for e in mix.entries}
-    assert {"long_wall", "dead_end", "cul_de_sac", "tight_circle", "tight_random"} <= labels
+    assert {"long_wall", "dead_end", "cul_de_sac", "tight_circle", "tight_random",
+            "crowd_circle"} <= labels
     rng = np.random.default_rng(0)
     names = {mix.sample(rng).name for _ in range(400)}
     assert set(G.HARD_FAMILIES) <= names
