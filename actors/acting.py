@@ -13,7 +13,10 @@ larger calls:
 - the layer after the flatten takes channels-last order (its weight columns are permuted
   once, so no activation is transposed);
 - the merge layer is split into its depth and state halves (no concatenation), and the mean
-  and value heads are one (256 -> 3) product.
+  and value heads are one (256 -> 3) product;
+- a recurrent core (``net.memory`` > 0) is torch's ``GRUCell`` formula from two products
+  (input and state, the gates in torch's [r | z | n] weight order); ``act_memory`` also
+  returns the new state.
 
 Weights are copied from the net by :meth:`refresh` (the worker calls it whenever it loads
 new weights); between refreshes the view does not follow the net. Outputs equal
@@ -36,12 +39,13 @@ from actors.policy import (
     ANGULAR_MAX,
     GOAL_SCALE_M,
     LINEAR_MAX,
+    ActsWithMemory,
     PolicyNet,
     _tensors,
 )
 
 
-class ActingNet:
+class ActingNet(ActsWithMemory):
     """``net``'s action/value function for inference (no autograd), at lower per-call cost.
 
     Args:
@@ -54,6 +58,7 @@ class ActingNet:
         self.net = net
         self.per_frame = net.per_frame
         self.history, self.frame_features = net.history, net.frame_features
+        self.memory = net.memory
         self.refresh()
 
     @torch.no_grad()
@@ -89,6 +94,10 @@ class ActingNet:
         self._heads = (torch.cat([net.mean_head.weight, net.value_head.weight]).detach()
                        .t().contiguous(),
                        torch.cat([net.mean_head.bias, net.value_head.bias]).detach().clone())
+        if self.memory:
+            gru = net.gru
+            self._gru = (gru.weight_ih.detach().t().contiguous(), gru.bias_ih.detach().clone(),
+                         gru.weight_hh.detach().t().contiguous(), gru.bias_hh.detach().clone())
         self._log_std = net.log_std.detach().clone()
         self._inv_range = 1.0 / net.max_range_m
         self._state_scale = torch.tensor([1.0 / LINEAR_MAX, 1.0 / ANGULAR_MAX, 1.0 / GOAL_SCALE_M])
@@ -135,8 +144,22 @@ class ActingNet:
             raise ValueError(f"depth_m must have shape (B, {', '.join(map(str, want))}); "
                              f"got {tuple(d.shape)}")
 
-    def _forward(self, depth_m, velocity, goal, frame_features):
+    def _check_memory(self, memory, b: int):
+        """``memory`` as a float32 ``(b, M)`` array/tensor, zeros for None."""
+        if not self.memory:
+            if memory is not None:
+                raise ValueError("memory= needs a net with memory > 0; this one has no core")
+            return None
+        if memory is None:
+            return np.zeros((b, self.memory), np.float32)
+        if tuple(memory.shape) != (b, self.memory):
+            raise ValueError(f"memory must have shape (B, {self.memory}) = {(b, self.memory)}; "
+                             f"got {tuple(memory.shape)}")
+        return memory
+
+    def _forward(self, depth_m, velocity, goal, frame_features, memory=None):
         velocity, goal = _tensors(velocity, goal)
+        memory = self._check_memory(memory, velocity.shape[0])
         if frame_features is not None:
             self._check_features(frame_features)
             w, b = self._fusion
@@ -161,6 +184,14 @@ class ActingNet:
         s = torch.addmm(b2, torch.addmm(b1, s, w1).relu_(), w2).relu_()
         wd, ws, bm = self._merge
         h = torch.addmm(torch.addmm(bm, s, ws), x, wd).relu_()
+        if self.memory:
+            (m,) = _tensors(memory)
+            w_ih, b_ih, w_hh, b_hh = self._gru
+            gi, gh = torch.addmm(b_ih, h, w_ih), torch.addmm(b_hh, m, w_hh)
+            k = self.memory
+            rz = torch.sigmoid(gi[:, :2 * k] + gh[:, :2 * k])
+            n = torch.tanh(gi[:, 2 * k:] + rz[:, :k] * gh[:, 2 * k:])
+            h = n + rz[:, k:] * (m - n)  # (1 - z) * n + z * h
         w, b = self._heads
         out = torch.addmm(b, h, w)
         mean = torch.empty(out.shape[0], 2, dtype=out.dtype)
@@ -168,13 +199,15 @@ class ActingNet:
         mean[:, 0] *= LINEAR_MAX
         torch.tanh(out[:, 1], out=mean[:, 1])
         mean[:, 1] *= ANGULAR_MAX
-        return mean, out[:, 2]
+        return mean, out[:, 2], (h if self.memory else h[:, :0])
 
     @torch.no_grad()
-    def act(self, depth_m, velocity, goal, deterministic: bool = False,
-            generator: torch.Generator | None = None, *, frame_features=None):
-        """As :meth:`PolicyNet.act`: ``(action (B, 2), logp (B,), value (B,))``."""
-        mean, value = self._forward(depth_m, velocity, goal, frame_features)
+    def act_memory(self, depth_m, velocity, goal, deterministic: bool = False,
+                   generator: torch.Generator | None = None, *, frame_features=None,
+                   memory=None):
+        """As :meth:`PolicyNet.act_memory`: ``(action, logp, value, memory_out (B, M))``."""
+        mean, value, memory_out = self._forward(depth_m, velocity, goal, frame_features,
+                                                memory)
         log_std = self._log_std
         if deterministic:
             action = mean
@@ -184,11 +217,12 @@ class ActingNet:
             action = torch.addcmul(mean, noise, log_std.exp())
             # log N(a; mean, std) with (a - mean) / std == noise exactly
             logp = (-0.5 * noise.square() - log_std - _HALF_LOG_2PI).sum(-1)
-        return action, logp, value
+        return action, logp, value, memory_out
 
     @torch.no_grad()
-    def value(self, depth_m, velocity, goal, *, frame_features=None) -> torch.Tensor:
-        return self._forward(depth_m, velocity, goal, frame_features)[1]
+    def value(self, depth_m, velocity, goal, *, frame_features=None,
+              memory=None) -> torch.Tensor:
+        return self._forward(depth_m, velocity, goal, frame_features, memory)[1]
 
 
 
@@ -225,7 +259,8 @@ class OrtActingNet(ActingNet):
     Graphs: ``encode`` (per-frame net): ``frames_m (n, H, W)`` -> ``features (n, F)``;
     ``heads``: ``frame_features (B, history, F)`` (per-frame) or ``depth_m (B, history, H, W)``
     (stacked), ``velocity (B, 2)``, ``goal (B, 2)``, ``noise (B, 2)`` -> ``mean (B, 2)``,
-    ``value (B,)``, ``action (B, 2)``, ``logp (B,)``.
+    ``value (B,)``, ``action (B, 2)``, ``logp (B,)``; with a recurrent core also
+    ``memory_in (B, M)`` -> ``memory_out (B, M)``.
     Threads: the calling process's torch intra-op threads at refresh (1 in a worker).
     """
 
@@ -286,14 +321,26 @@ class OrtActingNet(ActingNet):
                 feeds["depth_m"] = d
         return feeds
 
-    def _forward(self, depth_m, velocity, goal, frame_features):
+    def _feeds_memory(self, feeds: dict[str, np.ndarray], memory) -> list[str]:
+        """Add ``memory_in`` to ``feeds`` (a net with a core); the extra output names."""
+        memory = self._check_memory(memory, feeds["velocity"].shape[0])
+        if memory is None:
+            return []
+        feeds["memory_in"] = _f32(memory)
+        return ["memory_out"]
+
+    def _memory_out(self, outs: list[np.ndarray], b: int) -> torch.Tensor:
+        return torch.from_numpy(outs[0]) if outs else torch.zeros(b, 0)
+
+    def _forward(self, depth_m, velocity, goal, frame_features, memory=None):
         feeds = self._feeds(depth_m, velocity, goal, frame_features)
         b = feeds["velocity"].shape[0]
+        extra = self._feeds_memory(feeds, memory)
         if b == 0:
-            return torch.zeros(0, 2), torch.zeros(0)
+            return torch.zeros(0, 2), torch.zeros(0), torch.zeros(0, self.memory)
         feeds["noise"] = np.zeros((b, 2), np.float32)
-        mean, value = self._heads_sess.run(["mean", "value"], feeds)
-        return torch.from_numpy(mean), torch.from_numpy(value)
+        mean, value, *rest = self._heads_sess.run(["mean", "value", *extra], feeds)
+        return torch.from_numpy(mean), torch.from_numpy(value), self._memory_out(rest, b)
 
     def _noise(self, b: int, deterministic: bool, generator) -> np.ndarray:
         return (np.zeros((b, 2), np.float32) if deterministic else
@@ -302,7 +349,8 @@ class OrtActingNet(ActingNet):
     @torch.no_grad()
     def act_step(self, cache, slots, frames_m, restart, velocity, goal,
                  deterministic: bool = False, generator: torch.Generator | None = None):
-        """:func:`act_on_new_frames` in one run of the ``step`` graph (per-frame net)."""
+        """:func:`act_on_new_frames` in one run of the ``step`` graph (per-frame net); a
+        core's state comes from and goes back to ``cache``."""
         if not self.per_frame:
             raise ValueError("act_step() needs encoder='per_frame'; this net is stacked")
         slots = np.asarray(slots, np.int64)
@@ -317,23 +365,32 @@ class OrtActingNet(ActingNet):
                  "restart": np.asarray(restart, bool).reshape(n, 1, 1),
                  "velocity": _f32(velocity), "goal": _f32(goal),
                  "noise": self._noise(n, deterministic, generator)}
-        window, action, logp, value = self._step_sess.run(
-            ["window", "action", "logp", "value"], feeds)
+        extra = self._feeds_memory(feeds, cache.memory_in(slots, restart)
+                                   if self.memory else None)
+        window, action, logp, value, *rest = self._step_sess.run(
+            ["window", "action", "logp", "value", *extra], feeds)
         cache.store(slots, window)
+        if rest:
+            cache.store_memory(slots, rest[0])
         return torch.from_numpy(action), torch.from_numpy(logp), torch.from_numpy(value)
 
     @torch.no_grad()
-    def act(self, depth_m, velocity, goal, deterministic: bool = False,
-            generator: torch.Generator | None = None, *, frame_features=None):
-        """As :meth:`ActingNet.act`, with the sampling inside the graph: the noise is drawn
-        here, from ``generator`` as the torch path draws it, and fed in."""
+    def act_memory(self, depth_m, velocity, goal, deterministic: bool = False,
+                   generator: torch.Generator | None = None, *, frame_features=None,
+                   memory=None):
+        """As :meth:`ActingNet.act_memory`, with the sampling inside the graph: the noise is
+        drawn here, from ``generator`` as the torch path draws it, and fed in."""
         feeds = self._feeds(depth_m, velocity, goal, frame_features)
         b = feeds["velocity"].shape[0]
+        extra = self._feeds_memory(feeds, memory)
         if b == 0:
-            return torch.zeros(0, 2), torch.zeros(0), torch.zeros(0)
+            return (torch.zeros(0, 2), torch.zeros(0), torch.zeros(0),
+                    torch.zeros(0, self.memory))
         feeds["noise"] = self._noise(b, deterministic, generator)
-        action, logp, value = self._heads_sess.run(["action", "logp", "value"], feeds)
-        return torch.from_numpy(action), torch.from_numpy(logp), torch.from_numpy(value)
+        action, logp, value, *rest = self._heads_sess.run(
+            ["action", "logp", "value", *extra], feeds)
+        return (torch.from_numpy(action), torch.from_numpy(logp), torch.from_numpy(value),
+                self._memory_out(rest, b))
 
 
 def act_on_new_frames(net, cache, slots, frames_m, restart, velocity, goal,
@@ -341,14 +398,22 @@ def act_on_new_frames(net, cache, slots, frames_m, restart, velocity, goal,
     """One rollout step of a per-frame net: each robot's newest ``(n, H, W)`` frame (metres)
     goes into its window in ``cache`` (a :class:`~actors.policy.FrameFeatureCache`; ``restart``
     marks robots whose episode starts with it) and the robots act on their windows. Returns
-    ``(action, logp, value)`` as :meth:`ActingNet.act`. An :class:`OrtActingNet` does it all
-    in one run; any other view (or the net itself) pushes, then acts."""
+    ``(action, logp, value)`` as :meth:`ActingNet.act`. A net with a recurrent core acts
+    from each robot's state in ``cache`` (:meth:`~actors.policy.FrameFeatureCache.memory_in`:
+    zeros at a restart) and the new state goes back there. An :class:`OrtActingNet` does it
+    all in one run; any other view (or the net itself) pushes, then acts."""
     step = getattr(net, "act_step", None)
     if step is not None:
         return step(cache, slots, frames_m, restart, velocity, goal, deterministic, generator)
     feats = cache.push(slots, frames_m, restart)
-    return net.act(None, velocity, goal, deterministic=deterministic, generator=generator,
-                   frame_features=feats)
+    if not cache.memory:
+        return net.act(None, velocity, goal, deterministic=deterministic, generator=generator,
+                       frame_features=feats)
+    action, logp, value, memory = net.act_memory(
+        None, velocity, goal, deterministic=deterministic, generator=generator,
+        frame_features=feats, memory=cache.memory_in(slots, restart))
+    cache.store_memory(slots, memory)
+    return action, logp, value
 
 
 def _f32(x) -> np.ndarray:
@@ -369,6 +434,11 @@ def _onnx_graphs(net: PolicyNet) -> dict[str, Any]:
       entry), ``restart (n, 1, 1)`` (bool: the episode starts with this frame, so the
       window is the new frame's features ``history`` times), velocity, goal, noise ->
       ``window (n, history, F)`` and the heads' outputs.
+
+    With a recurrent core (``net.memory`` = M > 0) ``heads`` and ``step`` also take
+    ``memory_in (B, M)`` and give ``memory_out (B, M)``: torch's ``GRUCell`` from Gemm,
+    Sigmoid, Tanh, Mul, Add and Sub (torch's order), and the mean and value heads read
+    ``memory_out``.
     """
     from onnx import TensorProto, helper, numpy_helper
 
@@ -437,6 +507,8 @@ def _onnx_graphs(net: PolicyNet) -> dict[str, Any]:
                                   g.node("Cos", ["goal_b"], "goal_cos")], "state", axis=1)
         s = g.dense(g.dense(state, net.state_fc[0], "state_h1"), net.state_fc[2], "state_h2")
         h = g.dense(g.node("Concat", [x, s], "merged_in", axis=1), net.merge[0], "merged")
+        if net.memory:
+            h = gru(g, h)
         raw = g.dense(h, net.mean_head, "raw_mean", relu=False)
         raw_value = g.dense(h, net.value_head, "raw_value", relu=False)
         g.nodes.append(helper.make_node("Split", [raw, g.const("split11", np.array(
@@ -459,12 +531,34 @@ def _onnx_graphs(net: PolicyNet) -> dict[str, Any]:
         g.node("ReduceSum", [terms, g.const("axes1", np.array([1], np.int64))], "logp",
                keepdims=0)
 
+    def gru(g: G, h: str) -> str:
+        """h, memory_in -> memory_out: r = sigmoid(x_r + h_r), z = sigmoid(x_z + h_z),
+        n = tanh(x_n + r * h_n), out = (1 - z) * n + z * memory_in (torch's GRUCell)."""
+        c, k = net.gru, net.memory
+        gi = g.node("Gemm", [h, g.const("gru_wih", c.weight_ih), g.const("gru_bih", c.bias_ih)],
+                    "gru_gi", transB=1)
+        gh = g.node("Gemm", ["memory_in", g.const("gru_whh", c.weight_hh),
+                             g.const("gru_bhh", c.bias_hh)], "gru_gh", transB=1)
+        sizes = g.const("split_gates", np.array([k, k, k], np.int64))
+        g.nodes.append(helper.make_node("Split", [gi, sizes], ["gi_r", "gi_z", "gi_n"], axis=1))
+        g.nodes.append(helper.make_node("Split", [gh, sizes], ["gh_r", "gh_z", "gh_n"], axis=1))
+        r = g.node("Sigmoid", [g.node("Add", ["gi_r", "gh_r"], "gate_r_in")], "gate_r")
+        z = g.node("Sigmoid", [g.node("Add", ["gi_z", "gh_z"], "gate_z_in")], "gate_z")
+        n = g.node("Tanh", [g.node("Add", ["gi_n", g.node("Mul", [r, "gh_n"], "gate_rh")],
+                                   "gate_n_in")], "gate_n")
+        # n + z * (memory_in - n): torch's own order of the same sum
+        step = g.node("Mul", [z, g.node("Sub", ["memory_in", n], "gru_diff")], "gru_step")
+        return g.node("Add", [n, step], "memory_out")
+
     def info(name, shape):
         return helper.make_tensor_value_info(name, f32, shape)
 
     state_in = [info("velocity", ["B", 2]), info("goal", ["B", 2]), info("noise", ["B", 2])]
     outs = [info("mean", ["B", 2]), info("value", ["B"]), info("action", ["B", 2]),
             info("logp", ["B"])]
+    if net.memory:
+        state_in.append(info("memory_in", ["B", net.memory]))
+        outs.append(info("memory_out", ["B", net.memory]))
     out: dict[str, Any] = {}
     g = G()
     if net.per_frame:

@@ -6,7 +6,9 @@ observation; the learner rebuilds the 10-frame history with :func:`actors.rebuil
 the frame sequence, the episode starts and the context frames (the older history of each slot
 whose first row is not an episode start). A row needs a bootstrap value when it is not terminal
 and either was truncated or is the last row of its slot in the fragment; ``boot_*`` carry the
-observation after such a row and the acting policy's value of it.
+observation after such a row and the acting policy's value of it. A policy with a recurrent
+core (``memory`` = M > 0) also sends, per row, the state the robot acted from (``memory_in``,
+zeros at an episode start), where the learner's replay of the core starts.
 
 Wire format (version 1), msgpack only, never pickle::
 
@@ -15,6 +17,11 @@ Wire format (version 1), msgpack only, never pickle::
                 "width": int, "history": int,
                 "counts": {"rows": N, "contexts": C, "boots": B, "episodes": E}},
      "arrays": {name: [dtype str (numpy, explicit byte order), shape list, raw bytes]}}
+
+A batch of a policy with a recurrent core adds the header key ``"memory": M`` (1..1024) and
+the array ``"memory_in"`` (``<f4``, (N, M), values in [-1, 1], zero on episode-start rows);
+without a core (M = 0) both are absent and the bytes are those of a batch from before the
+core, which this decoder reads as M = 0.
 
 :meth:`TrajectoryBatch.from_bytes` trusts nothing: every problem (not bytes, not msgpack, wrong
 structure, schema, version, dtype, shape, size, limit, NaN/inf, inconsistent indices, unknown
@@ -50,6 +57,7 @@ MAX_WIRE_BYTES = 1 << 30
 MAX_CONTAINERS = 1024
 MAX_CONTAINER_LEN = 64  # entries of one map or array (as unpackb's max_map/array_len)
 MAX_ABS_ID = 1 << 62
+MAX_MEMORY = 1024  # actors.policy.MAX_MEMORY: the largest recurrent state a row carries
 # Physical bounds of every float array (generous multiples of the env's own limits: speeds of
 # at most 1 m/s and pi/2 rad/s, arenas of at most 100 m with robots parked outside, rewards of
 # +-15 per step, log-probabilities of a 2-D Gaussian with log-std in [-10, 2]). Finite values
@@ -65,10 +73,12 @@ FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
     "reward": (-1e4, 1e4),
     "ep_return": (-1e7, 1e7),
     "ep_mean_speed": (-10.0, 10.0),
+    "memory_in": (-1.0, 1.0),  # a GRU state: (1 - z) * tanh(.) + z * h from zeros
 }
 
 HEADER_INTS = ("actor_id", "policy_version", "n_agents", "envs", "height", "width", "history")
 HEADER_KEYS = frozenset(("schema", "version", "counts", *HEADER_INTS))
+MEMORY_KEY = "memory"  # the optional header key: the recurrent state size M
 COUNT_KEYS = ("rows", "contexts", "boots", "episodes")
 
 # name -> (dtype string, shape template). Symbols: N rows, C contexts, B bootstraps,
@@ -102,6 +112,10 @@ ARRAYS: dict[str, tuple[str, tuple[str | int, ...]]] = {
     "ep_success": ("|b1", ("E",)),
     "ep_collision": ("|b1", ("E",)),
     "ep_mean_speed": ("<f4", ("E",)),
+}
+# Optional per-row arrays: present exactly when the header has MEMORY_KEY (M = memory).
+MEMORY_ARRAYS: dict[str, tuple[str, tuple[str | int, ...]]] = {
+    "memory_in": ("<f4", ("N", "M")),  # the state each row acted from
 }
 _COUNT_OF = {"N": "rows", "C": "contexts", "B": "boots", "E": "episodes"}
 
@@ -138,9 +152,10 @@ def needs_bootstrap(slot: np.ndarray, terminated: np.ndarray, truncated: np.ndar
 class TrajectoryBatch:
     """One fragment of agent-steps (see the module docstring for the layout and wire format).
 
-    Arrays have exactly the dtypes and shapes in :data:`ARRAYS`. ``nbytes_wire`` is the size of
-    the last encoding (set by :meth:`to_bytes` and :meth:`from_bytes`), so the learner can report
-    bytes per agent-step.
+    Arrays have exactly the dtypes and shapes in :data:`ARRAYS` (and ``memory_in`` those in
+    :data:`MEMORY_ARRAYS`; None becomes ``(N, 0)``, no recurrent core). ``nbytes_wire`` is
+    the size of the last encoding (set by :meth:`to_bytes` and :meth:`from_bytes`), so the
+    learner can report bytes per agent-step.
     """
 
     actor_id: int
@@ -174,7 +189,18 @@ class TrajectoryBatch:
     ep_success: np.ndarray
     ep_collision: np.ndarray
     ep_mean_speed: np.ndarray
+    memory_in: np.ndarray | None = None
     nbytes_wire: int = field(default=0, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.memory_in is None and isinstance(self.slot, np.ndarray):
+            self.memory_in = np.zeros((len(self.slot), 0), np.float32)
+
+    @property
+    def memory(self) -> int:
+        """M, the recurrent state size of the acting policy (0: no core)."""
+        m = self.memory_in
+        return int(m.shape[1]) if isinstance(m, np.ndarray) and m.ndim == 2 else 0
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -192,15 +218,21 @@ class TrajectoryBatch:
             "episodes": int(len(self.ep_return)),
         }
 
+    def array_specs(self) -> dict[str, tuple[str, tuple[str | int, ...]]]:
+        """:data:`ARRAYS`, and :data:`MEMORY_ARRAYS` for a batch with a recurrent state."""
+        return {**ARRAYS, **MEMORY_ARRAYS} if self.memory else ARRAYS
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The named arrays, in wire order."""
-        return {name: getattr(self, name) for name in ARRAYS}
+        return {name: getattr(self, name) for name in self.array_specs()}
 
     def header(self) -> dict[str, Any]:
-        """The wire header (schema, version, ids, geometry and counts)."""
+        """The wire header (schema, version, ids, geometry, counts; ``memory`` when M > 0)."""
         h: dict[str, Any] = {"schema": SCHEMA, "version": VERSION}
         h.update({k: getattr(self, k) for k in HEADER_INTS})
         h["counts"] = self.counts
+        if self.memory:
+            h[MEMORY_KEY] = self.memory
         return h
 
     def __eq__(self, other: object) -> bool:
@@ -208,7 +240,7 @@ class TrajectoryBatch:
             return NotImplemented
         if any(getattr(self, k) != getattr(other, k) for k in HEADER_INTS):
             return False
-        for name in ARRAYS:
+        for name in (*ARRAYS, *MEMORY_ARRAYS):
             a, b = getattr(self, name), getattr(other, name)
             if a.dtype != b.dtype or a.shape != b.shape or not np.array_equal(a, b):
                 return False
@@ -230,7 +262,14 @@ class TrajectoryBatch:
                 raise BatchFormatError(f"array {name!r} must be a numpy array, got {type(arr)}")
             counts[_COUNT_OF[sym]] = int(arr.shape[0]) if arr.ndim else -1
         _check_counts(counts, self.envs * self.n_agents)
-        for name, (dtype, template) in ARRAYS.items():
+        m = self.memory_in
+        memory = int(m.shape[1]) if isinstance(m, np.ndarray) and m.ndim == 2 else -1
+        if not 0 <= memory <= MAX_MEMORY:
+            shape = list(m.shape) if isinstance(m, np.ndarray) else type(m).__name__
+            raise BatchFormatError(
+                f"array 'memory_in' has shape {shape}; allowed (N, M) with M in "
+                f"0..{MAX_MEMORY} (the acting policy's recurrent state size, 0 = none)")
+        for name, (dtype, template) in {**ARRAYS, **MEMORY_ARRAYS}.items():
             arr = getattr(self, name)
             if not isinstance(arr, np.ndarray):
                 raise BatchFormatError(f"array {name!r} must be a numpy array, got {type(arr)}")
@@ -238,7 +277,8 @@ class TrajectoryBatch:
                 raise BatchFormatError(
                     f"array {name!r} has dtype {arr.dtype.str}, expected exactly {dtype}"
                 )
-            expected = _expected_shape(template, counts, self.height, self.width, self.history)
+            expected = _expected_shape(template, counts, self.height, self.width, self.history,
+                                       memory)
             if arr.shape != expected:
                 raise BatchFormatError(
                     f"array {name!r} has shape {list(arr.shape)}, expected {list(expected)}"
@@ -316,7 +356,11 @@ def _decode(b: Any) -> TrajectoryBatch:
             f"header 'version' is {version!r}; this build reads version(s) "
             f"{list(SUPPORTED_VERSIONS)}: run the same release on actors and learner"
         )
-    _check_keys("header", header, HEADER_KEYS)
+    _check_keys("header", header, HEADER_KEYS | ({MEMORY_KEY} & set(header)))
+    memory = 0
+    if MEMORY_KEY in header:
+        memory = _check_int(MEMORY_KEY, header[MEMORY_KEY])
+        _check_range(MEMORY_KEY, memory, 1, MAX_MEMORY)
     ints = {}
     for k in HEADER_INTS:
         ints[k] = _check_int(k, header[k])
@@ -330,10 +374,17 @@ def _decode(b: Any) -> TrajectoryBatch:
     _check_counts(counts, ints["envs"] * ints["n_agents"])
     if not isinstance(arrays, dict):
         raise BatchFormatError(f"'arrays' must be a map, got {type(arrays).__name__}")
-    _check_keys("arrays", arrays, set(ARRAYS))
+    specs = {**ARRAYS, **MEMORY_ARRAYS} if memory else ARRAYS
+    if not memory and set(MEMORY_ARRAYS) & set(arrays):
+        raise BatchFormatError(
+            f"arrays {sorted(set(MEMORY_ARRAYS) & set(arrays))} need the header key "
+            f"{MEMORY_KEY!r} (the recurrent state size M, 1..{MAX_MEMORY}); a batch without a "
+            "recurrent core has neither")
+    _check_keys("arrays", arrays, set(specs))
     decoded = {}
-    for name, (dtype, template) in ARRAYS.items():
-        shape = _expected_shape(template, counts, ints["height"], ints["width"], ints["history"])
+    for name, (dtype, template) in specs.items():
+        shape = _expected_shape(template, counts, ints["height"], ints["width"], ints["history"],
+                                memory)
         decoded[name] = _decode_array(name, arrays[name], dtype, shape)
     batch = TrajectoryBatch(**ints, **decoded)
     _check_semantics(batch)
@@ -451,9 +502,10 @@ def _check_counts(counts: dict[str, int], slots: int) -> None:
 
 
 def _expected_shape(
-    template: tuple[str | int, ...], counts: dict[str, int], h: int, w: int, history: int
+    template: tuple[str | int, ...], counts: dict[str, int], h: int, w: int, history: int,
+    memory: int = 0,
 ) -> tuple[int, ...]:
-    dims = {"H": h, "W": w, "K": history - 1}
+    dims = {"H": h, "W": w, "K": history - 1, "M": memory}
     dims.update({sym: counts[key] for sym, key in _COUNT_OF.items()})
     return tuple(d if isinstance(d, int) else dims[d] for d in template)
 
@@ -494,7 +546,7 @@ def _decode_array(name: str, entry: Any, dtype: str, shape: tuple[int, ...]) -> 
 
 def _check_semantics(b: TrajectoryBatch) -> None:
     """Values and cross-array consistency (run by both validate() and from_bytes())."""
-    for name, (dtype, _) in ARRAYS.items():
+    for name, (dtype, _) in b.array_specs().items():
         arr = getattr(b, name)
         if dtype == "<f4" and arr.size:
             if not np.isfinite(arr).all():
@@ -551,6 +603,10 @@ def _check_semantics(b: TrajectoryBatch) -> None:
             "array 'boot_row' must list, in increasing order, exactly the rows that are not "
             "terminated and are truncated or last in their slot"
         )
+    if b.memory and np.any(b.memory_in[b.episode_start]):
+        raise BatchFormatError(
+            "array 'memory_in' must be zero on episode_start rows (a robot's recurrent state "
+            "starts from zeros at its episode start)")
     if len(b.ep_length) and int(b.ep_length.min()) < 1:
         raise BatchFormatError("array 'ep_length' must be >= 1 (a finished episode has a step)")
 

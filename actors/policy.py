@@ -20,6 +20,12 @@ Two depth encoders (``encoder``):
   encodes only the new frame per step, and the learner encodes each distinct frame of a
   minibatch once and shares its features among the samples whose history holds it.
 
+Memory (``memory`` = M > 0, per-frame encoder only): a ``GRUCell(256, M)`` after the merge
+layer carries each robot's state from step to step; the mean and value heads read its output,
+which is also the next step's state (:meth:`PolicyNet.act_memory`). A robot's memory is zeros
+at its episode start. Without it (``memory = 0``, the default) the net is the one above, its
+state-dict keys and outputs unchanged.
+
 Inputs:
 
 - depth: ``history`` frames in metres as channels (newest last), scaled by
@@ -52,6 +58,7 @@ DEFAULT_INIT_LOG_STD = -1.0  # sigma ~ 0.37 at the start of learning; the paper 
 MIN_SIDE_PX = 36  # the smallest image the 8/4, 4/2, 3/1 conv stack accepts
 ENCODERS = ("stacked", "per_frame")
 DEFAULT_FRAME_FEATURES = 64
+MAX_MEMORY = 1024  # the largest GRU state (learner.config's ppo.memory bound)
 
 
 class DepthSpecLike(Protocol):
@@ -71,12 +78,14 @@ class PolicyConfig:
     ``init_log_std``: its starting (or fixed) value; the paper preset uses log(0.1).
     ``encoder``: ``"stacked"`` (the paper's network) or ``"per_frame"``.
     ``frame_features``: features per frame of the per-frame encoder.
+    ``memory``: the GRU state size of the recurrent core (0 = none; per-frame encoder only).
     """
 
     learn_std: bool = True
     init_log_std: float = DEFAULT_INIT_LOG_STD
     encoder: str = "stacked"
     frame_features: int = DEFAULT_FRAME_FEATURES
+    memory: int = 0
 
     @classmethod
     def from_any(cls, cfg: PolicyConfig | Mapping[str, Any] | None) -> PolicyConfig:
@@ -96,7 +105,8 @@ class PolicyConfig:
     def build(self, depth_spec: DepthSpecLike) -> PolicyNet:
         """The :class:`PolicyNet` these options describe for ``depth_spec``."""
         return PolicyNet(depth_spec, learn_std=self.learn_std, init_log_std=self.init_log_std,
-                         encoder=self.encoder, frame_features=self.frame_features)
+                         encoder=self.encoder, frame_features=self.frame_features,
+                         memory=self.memory)
 
 
 def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias_const: float = 0.0):
@@ -160,7 +170,25 @@ def _conv_stack(in_channels: int, widths: tuple[int, int, int]) -> nn.Sequential
     )
 
 
-class PolicyNet(nn.Module):
+class ActsWithMemory:
+    """``act`` as ``act_memory`` without the new state, so a net and its acting views sample
+    in one place each."""
+
+    @torch.no_grad()
+    def act(self, depth_m, velocity, goal, deterministic: bool = False,
+            generator: torch.Generator | None = None, *, frame_features=None, memory=None):
+        """Sample (or take the mean of) an action: ``(action (B, 2), logp (B,), value (B,))``.
+
+        The action is the raw, unclipped sample (the env clips); ``logp`` is its log-probability
+        summed over both dimensions. Inputs may be tensors or numpy arrays. ``generator`` makes
+        the noise reproducible without touching torch's global RNG. ``memory``: each robot's
+        recurrent state (None: zeros); ``act_memory`` also returns the new state.
+        """
+        return self.act_memory(depth_m, velocity, goal, deterministic, generator,
+                               frame_features=frame_features, memory=memory)[:3]
+
+
+class PolicyNet(ActsWithMemory, nn.Module):
     """Gaussian policy and value function over (depth history, velocity, goal).
 
     Args:
@@ -169,6 +197,7 @@ class PolicyNet(nn.Module):
         init_log_std: initial (or fixed) log-std, the same for both action dimensions.
         encoder: ``"stacked"`` (frames as channels, the paper's) or ``"per_frame"``.
         frame_features: per-frame feature size of the ``per_frame`` encoder.
+        memory: GRU state size of the recurrent core (0 = none; needs ``per_frame``).
     """
 
     def __init__(
@@ -178,6 +207,7 @@ class PolicyNet(nn.Module):
         init_log_std: float = DEFAULT_INIT_LOG_STD,
         encoder: str = "stacked",
         frame_features: int = DEFAULT_FRAME_FEATURES,
+        memory: int = 0,
     ):
         super().__init__()
         if not math.isfinite(init_log_std) or not -10.0 <= init_log_std <= 2.0:
@@ -188,12 +218,19 @@ class PolicyNet(nn.Module):
         if isinstance(frame_features, bool) or not isinstance(frame_features, int) or not (
                 1 <= frame_features <= 4096):
             raise ValueError(f"frame_features={frame_features!r}; allowed integers 1..4096")
+        if isinstance(memory, bool) or not isinstance(memory, int) or not (
+                0 <= memory <= MAX_MEMORY):
+            raise ValueError(f"memory={memory!r}; allowed integers 0..{MAX_MEMORY}")
+        if memory and encoder != "per_frame":
+            raise ValueError(f"memory={memory} needs encoder='per_frame' (the recurrent core "
+                             f"steps once per new frame); got encoder={encoder!r}")
         self.height, self.width = int(depth_spec.height), int(depth_spec.width)
         self.history = int(depth_spec.history)
         self.max_range_m = float(depth_spec.max_range_m)
         self.learn_std = bool(learn_std)
         self.encoder = encoder
         self.frame_features = int(frame_features) if encoder == "per_frame" else 0
+        self.memory = int(memory)
         if self.height < MIN_SIDE_PX or self.width < MIN_SIDE_PX:
             raise ValueError(
                 f"depth image {self.width}x{self.height} is too small for the conv head; "
@@ -220,8 +257,17 @@ class PolicyNet(nn.Module):
             nn.ReLU(),
         )
         self.merge = nn.Sequential(layer_init(nn.Linear(256 + 64, 256)), nn.ReLU())
-        self.mean_head = layer_init(nn.Linear(256, 2), std=0.01)
-        self.value_head = layer_init(nn.Linear(256, 1), std=1.0)
+        if self.memory:
+            # CleanRL's ppo_atari_lstm.py init of its recurrent layer: orthogonal, bias 0
+            self.gru = nn.GRUCell(256, self.memory)
+            for name, param in self.gru.named_parameters():
+                if "bias" in name:
+                    nn.init.constant_(param, 0.0)
+                else:
+                    nn.init.orthogonal_(param, 1.0)
+        head_in = self.memory or 256
+        self.mean_head = layer_init(nn.Linear(head_in, 2), std=0.01)
+        self.value_head = layer_init(nn.Linear(head_in, 1), std=1.0)
         log_std = torch.full((2,), float(init_log_std))
         if self.learn_std:
             self.log_std = nn.Parameter(log_std)
@@ -282,12 +328,22 @@ class PolicyNet(nn.Module):
         )
         return self.merge(torch.cat([x, self.state_fc(state)], dim=1))
 
-    def forward(self, depth_m: torch.Tensor | None, velocity: torch.Tensor, goal: torch.Tensor,
-                frame_features: torch.Tensor | None = None):
-        """``depth_m (B, history, H, W)`` metres, ``velocity (B, 2)``, ``goal (B, 2)`` ->
-        ``(mean (B, 2), log_std (B, 2), value (B,))``. A per-frame net may be given its
-        frames' ``frame_features (B, history, F)`` instead of ``depth_m`` (pass None)."""
-        h = self.features(depth_m, velocity, goal, frame_features)
+    def core(self, h: torch.Tensor, memory: torch.Tensor | None) -> torch.Tensor:
+        """The recurrent core's step: merged ``h (B, 256)`` and the state ``memory (B, M)``
+        (None: zeros, an episode start) -> the new state ``(B, M)``, what the heads read."""
+        if not self.memory:
+            raise ValueError("core() needs memory > 0; this net has no recurrent core")
+        if memory is None:
+            return self.gru(h)
+        want = (h.shape[0], self.memory)
+        if memory.ndim != 2 or tuple(memory.shape) != want:
+            raise ValueError(f"memory must have shape (B, {self.memory}) = {want}; "
+                             f"got {tuple(memory.shape)}")
+        return self.gru(h, memory)
+
+    def heads(self, h: torch.Tensor):
+        """``(mean (B, 2), log_std (B, 2), value (B,))`` of the heads' input ``h``: the merged
+        features, or with a core its output."""
         raw = self.mean_head(h)
         mean = torch.stack(
             [torch.sigmoid(raw[:, 0]) * LINEAR_MAX, torch.tanh(raw[:, 1]) * ANGULAR_MAX], dim=1
@@ -295,51 +351,77 @@ class PolicyNet(nn.Module):
         log_std = self.log_std.expand_as(mean)
         return mean, log_std, self.value_head(h).squeeze(-1)
 
-    def _run(self, depth_m, velocity, goal, frame_features):
-        depth_m, velocity, goal = _tensors(depth_m, velocity, goal)
-        return self(depth_m, velocity, goal, frame_features)
+    def forward_memory(self, depth_m: torch.Tensor | None, velocity: torch.Tensor,
+                       goal: torch.Tensor, frame_features: torch.Tensor | None = None,
+                       memory: torch.Tensor | None = None):
+        """:meth:`forward` and the new state: ``(mean, log_std, value, memory_out (B, M))``
+        (``(B, 0)`` without a core)."""
+        h = self.features(depth_m, velocity, goal, frame_features)
+        if self.memory:
+            h = self.core(h, memory)
+        elif memory is not None:
+            raise ValueError("memory= needs a net with memory > 0; this one has no core")
+        mean, log_std, value = self.heads(h)
+        return mean, log_std, value, h if self.memory else h[:, :0]
 
-    def distribution(self, depth_m, velocity, goal, *, frame_features=None) -> Normal:
+    def forward(self, depth_m: torch.Tensor | None, velocity: torch.Tensor, goal: torch.Tensor,
+                frame_features: torch.Tensor | None = None, memory: torch.Tensor | None = None):
+        """``depth_m (B, history, H, W)`` metres, ``velocity (B, 2)``, ``goal (B, 2)`` ->
+        ``(mean (B, 2), log_std (B, 2), value (B,))``. A per-frame net may be given its
+        frames' ``frame_features (B, history, F)`` instead of ``depth_m`` (pass None). A net
+        with a core takes each robot's state ``memory (B, M)`` (None: zeros)."""
+        return self.forward_memory(depth_m, velocity, goal, frame_features, memory)[:3]
+
+    def _run(self, depth_m, velocity, goal, frame_features, memory=None):
+        depth_m, velocity, goal = _tensors(depth_m, velocity, goal)
+        if memory is not None:
+            (memory,) = _tensors(memory)
+        return self.forward_memory(depth_m, velocity, goal, frame_features, memory)
+
+    def distribution(self, depth_m, velocity, goal, *, frame_features=None,
+                     memory=None) -> Normal:
         """The action distribution (a diagonal Normal over [linear, angular])."""
-        mean, log_std, _ = self._run(depth_m, velocity, goal, frame_features)
+        mean, log_std, _, _ = self._run(depth_m, velocity, goal, frame_features, memory)
         return Normal(mean, log_std.exp())
 
     @torch.no_grad()
-    def act(
-        self,
-        depth_m,
-        velocity,
-        goal,
-        deterministic: bool = False,
-        generator: torch.Generator | None = None,
-        *,
-        frame_features: torch.Tensor | None = None,
-    ):
-        """Sample (or take the mean of) an action: ``(action (B, 2), logp (B,), value (B,))``.
-
-        The action is the raw, unclipped sample (the env clips); ``logp`` is its log-probability
-        summed over both dimensions. Inputs may be tensors or numpy arrays. ``generator`` makes
-        the noise reproducible without touching torch's global RNG.
-        """
-        mean, log_std, value = self._run(depth_m, velocity, goal, frame_features)
+    def act_memory(self, depth_m, velocity, goal, deterministic: bool = False,
+                   generator: torch.Generator | None = None, *, frame_features=None,
+                   memory=None):
+        """:meth:`act` and the robots' new state: ``(action, logp, value, memory_out (B, M))``
+        (``(B, 0)`` without a core); feed ``memory_out`` as the next step's ``memory``."""
+        mean, log_std, value, memory_out = self._run(depth_m, velocity, goal, frame_features,
+                                                     memory)
         if deterministic:
             action = mean
         else:
             noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
             action = mean + log_std.exp() * noise
-        return action, gaussian_log_prob(action, mean, log_std).sum(-1), value
+        return (action, gaussian_log_prob(action, mean, log_std).sum(-1), value, memory_out)
 
-    def evaluate_actions(self, depth_m, velocity, goal, action, *, frame_features=None):
+    def evaluate_actions(self, depth_m, velocity, goal, action, *, frame_features=None,
+                         memory=None):
         """``(logp (B,), entropy (B,), value (B,))`` of given actions, with gradients."""
-        mean, log_std, value = self._run(depth_m, velocity, goal, frame_features)
-        action = torch.as_tensor(action, dtype=mean.dtype, device=mean.device)
-        entropy = (0.5 + _HALF_LOG_2PI + log_std).sum(-1)  # Normal.entropy()
-        return gaussian_log_prob(action, mean, log_std).sum(-1), entropy, value
+        mean, log_std, value, _ = self._run(depth_m, velocity, goal, frame_features, memory)
+        return _logp_entropy(mean, log_std, value, action)
+
+    def evaluate_heads(self, h: torch.Tensor, action):
+        """:meth:`evaluate_actions` from the heads' input ``h`` (e.g. the learner's replay of
+        the core over a segment)."""
+        return _logp_entropy(*self.heads(h), action)
 
     @torch.no_grad()
-    def value(self, depth_m, velocity, goal, *, frame_features=None) -> torch.Tensor:
+    def value(self, depth_m, velocity, goal, *, frame_features=None,
+              memory=None) -> torch.Tensor:
         """(B,) state values."""
-        return self._run(depth_m, velocity, goal, frame_features)[2]
+        return self._run(depth_m, velocity, goal, frame_features, memory)[2]
+
+
+def _logp_entropy(mean, log_std, value, action):
+    """``(logp, entropy, value)`` of ``action`` under the heads' Gaussian."""
+    action = torch.as_tensor(action, dtype=mean.dtype, device=mean.device)
+    entropy = (0.5 + _HALF_LOG_2PI + log_std).sum(-1)  # Normal.entropy()
+    return gaussian_log_prob(action, mean, log_std).sum(-1), entropy, value
 
 
 class FrameFeatureCache:
@@ -349,6 +431,12 @@ class FrameFeatureCache:
     the whole window (the env repeats the reset frame), then every step shifts the window by
     one and appends the new frame's. Only the new frame is encoded. After the weights change
     the cached features are stale: :meth:`refill` re-encodes the robots' depth histories.
+
+    For a net with a recurrent core it also keeps each robot's state (``memory``, ``(M,)``):
+    :meth:`memory_in` is what a robot acts from (zeros at a restart), :meth:`store_memory`
+    keeps the state after the step. New weights leave it as it is (as CleanRL keeps its LSTM
+    state across updates): the learner replays from the stored state that travels with
+    every row.
 
     Args:
         net: a per-frame :class:`PolicyNet` (the features come from its current weights).
@@ -361,6 +449,8 @@ class FrameFeatureCache:
         self.net = net
         # numpy: the per-step bookkeeping on a few robots is cheaper there than in torch ops
         self._features = np.zeros((n_slots, net.history, net.frame_features), np.float32)
+        self.memory = int(getattr(net, "memory", 0))
+        self._memory = np.zeros((n_slots, self.memory), np.float32)
 
     @property
     def features(self) -> torch.Tensor:
@@ -389,6 +479,23 @@ class FrameFeatureCache:
         """Set the slots' ``(n, history, F)`` windows (computed elsewhere, e.g. in one
         onnxruntime run: ``actors.acting.OrtActingNet.act_step``)."""
         self._features[np.asarray(slots, np.int64)] = windows
+
+    def stored_memory(self, slots: np.ndarray) -> np.ndarray:
+        """``(n, M)``: the slots' state after their last step (a copy)."""
+        return self._memory[np.asarray(slots, np.int64)]
+
+    def memory_in(self, slots: np.ndarray, restart: np.ndarray) -> np.ndarray:
+        """``(n, M)``: the state each slot acts from this step, zeros where ``restart``
+        (its episode starts with this step's frame)."""
+        m = self.stored_memory(slots)
+        m[np.asarray(restart, bool)] = 0.0
+        return m
+
+    def store_memory(self, slots: np.ndarray, memory) -> None:
+        """Keep the slots' ``(n, M)`` state after this step."""
+        if isinstance(memory, torch.Tensor):
+            memory = memory.detach().numpy()
+        self._memory[np.asarray(slots, np.int64)] = memory
 
     @torch.no_grad()
     def push(self, slots: np.ndarray, frames_m, restart: np.ndarray) -> torch.Tensor:

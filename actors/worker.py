@@ -14,6 +14,11 @@ Episode handling:
   rows and episode records of its unfinished episode in this fragment are dropped (rows of that
   episode sent in earlier fragments were complete, bootstrapped fragments and stay valid), and
   the error is counted in ``stats()["env_errors"]``.
+
+A policy with a recurrent core (``policy_config`` ``memory`` > 0) keeps each robot's state in
+its :class:`FrameFeatureCache` (zeros at an episode start, stepped by every act); each row
+carries the state it acted from (``memory_in``), and bootstrap values read the state after the
+row's step.
 """
 
 from __future__ import annotations
@@ -239,6 +244,8 @@ class RolloutWorker:
         term = np.zeros((T, E, A), dtype=bool)
         trunc = np.zeros((T, E, A), dtype=bool)
         full = np.zeros((T, E, A, L, H, W), np.uint16) if self.keep_full_history else None
+        M = self.policy.memory
+        memory = np.zeros((T, E, A, M), np.float32) if M else None
         # Context: the older frames of every robot mid-episode at the fragment's start.
         context = {
             (e, a): self._obs[e].depth_mm[a, :-1].copy()
@@ -270,13 +277,15 @@ class RolloutWorker:
                     self._envsim.depth_mm_to_m(d_mm), v_in, g_in, generator=self._gen
                 )
             else:
+                slots_t = np.concatenate([e * A + live[e] for e in range(E)])
+                restart_t = np.concatenate([self._ep_start[e, live[e]] for e in range(E)])
+                if memory is not None:  # what the rows act from, before the step moves it
+                    mem_t = self._features.memory_in(slots_t, restart_t)
                 act_t, logp_t, value_t = act_on_new_frames(
-                    self._acting, self._features,
-                    np.concatenate([e * A + live[e] for e in range(E)]),
+                    self._acting, self._features, slots_t,
                     self._envsim.depth_mm_to_m(
                         np.concatenate([self._obs[e].depth_mm[live[e], -1] for e in range(E)])),
-                    np.concatenate([self._ep_start[e, live[e]] for e in range(E)]),
-                    v_in, g_in, generator=self._gen,
+                    restart_t, v_in, g_in, generator=self._gen,
                 )
             act_t, logp_t, value_t = act_t.numpy(), logp_t.numpy(), value_t.numpy()
             infer_s += time.perf_counter() - ti
@@ -296,6 +305,8 @@ class RolloutWorker:
                 action[t, e, idx] = act_t[sl]
                 logp[t, e, idx] = logp_t[sl]
                 value[t, e, idx] = value_t[sl]
+                if memory is not None:
+                    memory[t, e, idx] = mem_t[sl]
                 if full is not None:
                     full[t, e, idx] = obs.depth_mm[idx]
                 env_actions = np.zeros((A, 2), dtype=np.float32)
@@ -334,7 +345,7 @@ class RolloutWorker:
 
         batch = self._assemble(
             policy_version, valid, start, depth, vel, goal, pose, action, logp, value, reward,
-            term, trunc, context, boot, episodes, full,
+            term, trunc, context, boot, episodes, full, memory,
         )
         dt = time.perf_counter() - t0
         s = self._stats
@@ -370,11 +381,20 @@ class RolloutWorker:
             env.close()
 
     # ------------------------------------------------------------------ internals
+    def _boot_values(self, depth_mm: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
+                     slots: list[int]) -> np.ndarray:
+        """The acting policy's values of observations after rows of ``slots``; a core reads
+        each slot's state after that row's step (the one the next step would act from)."""
+        memory = (self._features.stored_memory(np.asarray(slots, np.int64))
+                  if self.policy.memory else None)
+        return self.policy.value(self._envsim.depth_mm_to_m(depth_mm), velocity, goal,
+                                 memory=memory).numpy()
+
     def _flush_boot(self, pending: list, boot: dict) -> None:
         d = np.stack([p[3] for p in pending])
         v = np.stack([p[4] for p in pending])
         g = np.stack([p[5] for p in pending])
-        values = self.policy.value(self._envsim.depth_mm_to_m(d), v, g).numpy()
+        values = self._boot_values(d, v, g, [p[1] * self.n_agents + p[2] for p in pending])
         for p, val in zip(pending, values, strict=True):  # frame, vel, goal, value, history
             boot[p[:3]] = (p[3][-1], p[4], p[5], float(val), p[3])
         pending.clear()
@@ -396,7 +416,7 @@ class RolloutWorker:
 
     def _assemble(
         self, policy_version, valid, start, depth, vel, goal, pose, action, logp, value, reward,
-        term, trunc, context, boot, episodes, full,
+        term, trunc, context, boot, episodes, full, memory=None,
     ) -> TrajectoryBatch:
         T, E, A = valid.shape
         H, W, L = self.depth_spec.height, self.depth_spec.width, self.depth_spec.history
@@ -441,7 +461,7 @@ class RolloutWorker:
             d = np.stack([self._obs[e].depth_mm[a] for _, e, a in end_rows])
             v = np.stack([self._obs[e].velocity[a] for _, e, a in end_rows])
             g = np.stack([self._obs[e].goal[a] for _, e, a in end_rows])
-            vals = self.policy.value(self._envsim.depth_mm_to_m(d), v, g).numpy()
+            vals = self._boot_values(d, v, g, [e * A + a for _, e, a in end_rows])
             for (j, _, _), dj, vj, gj, val in zip(end_rows, d, v, g, vals, strict=True):
                 boot_depth[j], boot_vel[j], boot_goal[j], boot_value[j] = dj[-1], vj, gj, val
                 if boot_full is not None:
@@ -482,4 +502,5 @@ class RolloutWorker:
             ep_success=np.asarray(ep[4], dtype=bool),
             ep_collision=np.asarray(ep[5], dtype=bool),
             ep_mean_speed=np.asarray(ep[6], dtype=np.float32),
+            memory_in=None if memory is None else rows_of(memory),
         )

@@ -23,6 +23,7 @@ Presets (:data:`PRESETS`):
 - ``paper``: the paper's Table 1 and Algorithm 1 as the PPO-PyTorch code it follows does them.
 - ``default``: the settings we expect to learn best (CleanRL / "37 implementation details" PPO
   with the reward shaping of Long et al. 2018).
+- ``memory``: ``default`` with a recurrent core (``ppo.memory = 128``), opt-in.
 
 Each value of both presets is explained where the preset is built (:func:`paper`,
 :func:`default`).
@@ -250,6 +251,10 @@ class PPOConfig:
     segment_steps: int = _f(0, "minibatches of contiguous segments of this many rows of one "
                             "robot's trajectory, so a per_frame encoder encodes each frame once "
                             "per minibatch; 0 = rows drawn at random", "int", lo=0, hi=10**6)
+    memory: int = _f(0, "state size of a GRU recurrent core after the merge layer (the robot "
+                     "remembers past the frame history; trained by truncated BPTT over the "
+                     "segment_steps segments; needs encoder = per_frame and segment_steps > 0); "
+                     "0 = no core", "int", lo=0, hi=1024)
     update_agent_steps: int = _f(4096, "agent-steps (samples) per update; whole fragments are "
                                  "buffered until at least this many", "int", lo=1, hi=10**7)
     anneal_lr: bool = _f(False, "anneal the learning rate linearly from lr to lr_final_frac * lr "
@@ -266,6 +271,15 @@ class PPOConfig:
             raise ConfigError(
                 f"ppo.minibatches = {self.minibatches} exceeds ppo.update_agent_steps = "
                 f"{self.update_agent_steps}; allowed: 1..update_agent_steps")
+        if self.memory and self.encoder != "per_frame":
+            raise ConfigError(
+                f"ppo.memory = {self.memory} needs ppo.encoder = 'per_frame' (the core steps "
+                f"once per new frame); got ppo.encoder = {self.encoder!r}")
+        if self.memory and self.segment_steps <= 0:
+            raise ConfigError(
+                f"ppo.memory = {self.memory} needs ppo.segment_steps > 0 (the core is trained "
+                "by backpropagation through time over those segments); got "
+                f"ppo.segment_steps = {self.segment_steps}")
 
 
 @dataclass(frozen=True)
@@ -543,11 +557,20 @@ def default() -> TrainConfig:
     )
 
 
-PRESETS = {"default": default, "paper": paper}
+def memory() -> TrainConfig:
+    """The default preset with a 128-unit recurrent core (``ppo.memory = 128``): each robot
+    keeps a state past its 1 s of frames, for long walls and dead ends where the way out has
+    left the view. Trained by truncated BPTT over the preset's 32-row segments; 512 bytes more
+    per row on the wire (``docs/training.md``, "Memory")."""
+    cfg = default()
+    return replace(cfg, preset="memory", ppo=replace(cfg.ppo, memory=128))
+
+
+PRESETS = {"default": default, "paper": paper, "memory": memory}
 
 
 def preset(name: str) -> TrainConfig:
-    """The named preset (``paper`` or ``default``)."""
+    """The named preset (``paper``, ``default`` or ``memory``)."""
     if name not in PRESETS:
         raise ConfigError(f"preset = {name!r} is invalid; allowed: {' | '.join(PRESETS)}")
     return PRESETS[name]()
@@ -737,7 +760,7 @@ def loads(text: str, source: str = "config_toml") -> TrainConfig:
 
 
 # Keys a saved config may lack because it predates them, and the value it was run with.
-_PREDATES = {"ppo": {"encoder": "stacked", "segment_steps": 0}}
+_PREDATES = {"ppo": {"encoder": "stacked", "segment_steps": 0, "memory": 0}}
 
 
 def _resolved(raw: dict[str, Any], path: str) -> TrainConfig:
@@ -758,7 +781,8 @@ class _Whole(dict):
 def policy_options(ppo: PPOConfig) -> dict[str, Any]:
     """The ``actors.PolicyConfig`` fields of a PPO section: what builds its network."""
     return {"learn_std": ppo.learn_std, "init_log_std": ppo.init_log_std,
-            "encoder": ppo.encoder, "frame_features": ppo.frame_features}
+            "encoder": ppo.encoder, "frame_features": ppo.frame_features,
+            "memory": ppo.memory}
 
 
 _SECTION_CLASSES = {"ppo": PPOConfig, "rollout": RolloutConfig, "env": EnvSection,

@@ -17,7 +17,10 @@ and ``goal (batch, 2)`` (the scaling is inside the graph), exported with torch's
 exporter, checked against torch on random inputs, and the observation contract of the
 checkpoint's own camera in ``metadata_props`` (:func:`onnx_contract`; the format is in
 ``runtime/contract.py``). A per-frame net is exported as its whole-history forward, so the
-runtime feeds every step's full window.
+runtime feeds every step's full window. A net with a recurrent core (``ppo.memory`` = M > 0)
+also takes ``memory_in (batch, M)`` and gives ``memory_out (batch, M)`` (the robot's state
+before and after the step; zeros at an episode start), and the contract says so in
+``memory`` and ``policy.memory``.
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
     cam, net = env.camera, pol.net
     source = Path(source)
     digest = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else ""
-    return {
+    contract = {
         # one camera stays version 1, which runtimes from before rigs read
         "format": RC.FORMAT, "format_version": RC.FORMAT_VERSION if cam.views > 1 else 1,
         "inputs": {"depth_m": ["batch", net.history, net.height, net.width],
@@ -122,6 +125,18 @@ def onnx_contract(pol: Any, source: str | Path) -> dict[str, Any]:
         "source": {"checkpoint": str(source), "update": pol.update, "sha256": digest},
         "exported": {"torch": torch.__version__, "opset": ONNX_OPSET},
     }
+    if net.memory:  # a recurrent core: its state goes in and out of every step
+        contract["policy"]["memory"] = net.memory
+        contract["inputs"][RC.MEMORY_IN] = ["batch", net.memory]
+        contract["outputs"] = [*contract["outputs"], RC.MEMORY_OUT]
+        contract["meaning"][RC.MEMORY_IN] = (
+            "float32 the robot's recurrent state before this step: zeros at an episode (goal) "
+            "start and after the depth history is dropped, else the previous memory_out")
+        contract["meaning"][RC.MEMORY_OUT] = "float32 the state after this step"
+        contract["memory"] = {"size": net.memory, "input": RC.MEMORY_IN,
+                              "output": RC.MEMORY_OUT, "initial": "zeros",
+                              "steps": "once per new depth frame (each control step)"}
+    return contract
 
 
 def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[str, Any]:
@@ -149,6 +164,12 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
             mean, log_std, _ = self.net(depth_m, velocity, goal)
             return mean, log_std
 
+    class Recurrent(Deterministic):
+        def forward(self, depth_m, velocity, goal, memory_in):
+            mean, log_std, _, memory_out = self.net.forward_memory(depth_m, velocity, goal,
+                                                                   memory=memory_in)
+            return mean, log_std, memory_out
+
     g = torch.Generator().manual_seed(0)
     lo, hi = contract["depth"]["min_range_m"], contract["depth"]["max_range_m"]
 
@@ -158,9 +179,13 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
             [0.0, math.pi / 2])
         goal = torch.rand(b, 2, generator=g) * torch.tensor([12.0, 2 * math.pi]) - torch.tensor(
             [0.0, math.pi])
-        return d, v, goal
+        if not net.memory:
+            return d, v, goal
+        return d, v, goal, torch.rand(b, net.memory, generator=g) * 2.0 - 1.0
 
-    wrapper = Deterministic(net).eval()
+    wrapper = (Recurrent if net.memory else Deterministic)(net).eval()
+    inputs = [*RC.INPUT_NAMES, *([RC.MEMORY_IN] if net.memory else [])]
+    outputs = [*RC.OUTPUT_NAMES, *([RC.MEMORY_OUT] if net.memory else [])]
     batch = torch.export.Dim("batch", min=1, max=65536)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -174,9 +199,8 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
             warnings.simplefilter("ignore")
             program = torch.onnx.export(
                 wrapper, sample(2), None, dynamo=True, opset_version=ONNX_OPSET,
-                input_names=list(RC.INPUT_NAMES), output_names=list(RC.OUTPUT_NAMES),
-                dynamic_shapes={"depth_m": {0: batch}, "velocity": {0: batch},
-                                "goal": {0: batch}}, optimize=True, verbose=False)
+                input_names=inputs, output_names=outputs,
+                dynamic_shapes={k: {0: batch} for k in inputs}, optimize=True, verbose=False)
     finally:
         for q, lvl in zip(quiet, levels, strict=True):
             q.setLevel(lvl)
@@ -194,7 +218,7 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
     os.close(fd)
     try:
         onnx.save_model(model, tmp)
-        max_diff = _check_onnx(tmp, wrapper, sample(check_batch))
+        max_diff = _check_onnx(tmp, wrapper, sample(check_batch), inputs, outputs)
         if not max_diff <= ONNX_TOLERANCE:
             raise ckpt.CheckpointError(f"the ONNX export of {str(src)!r} differs from torch by "
                                        f"{max_diff:.3g} (> {ONNX_TOLERANCE}); not written")
@@ -204,19 +228,20 @@ def export_onnx(src: str | Path, out: str | Path, check_batch: int = 8) -> dict[
     return {"path": out, "contract": contract, "max_abs_diff": max_diff}
 
 
-def _check_onnx(path: str, wrapper: Any, inputs: tuple) -> float:
-    """Largest |onnxruntime - torch| over the actions of ``inputs``."""
+def _check_onnx(path: str, wrapper: Any, inputs: tuple, names: list[str],
+                outputs: list[str]) -> float:
+    """Largest |onnxruntime - torch| over the outputs (action, log_std, memory_out) of
+    ``inputs``."""
     import numpy as np
     import onnxruntime as ort
     import torch
 
     sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
     with torch.no_grad():
-        want = wrapper(*inputs)[0].numpy()
-    feeds = dict(zip(("depth_m", "velocity", "goal"), (x.numpy() for x in inputs),
-                     strict=True))
-    got = sess.run(["action"], feeds)[0]
-    return float(np.abs(got - want).max())
+        want = [w.numpy() for w in wrapper(*inputs)]
+    feeds = dict(zip(names, (x.numpy() for x in inputs), strict=True))
+    got = sess.run(outputs, feeds)
+    return max(float(np.abs(a - b).max()) for a, b in zip(got, want, strict=True))
 
 
 def main(argv: list[str] | None = None) -> int:

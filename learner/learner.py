@@ -9,6 +9,9 @@ algorithm runs and is tested in one process (Sample Factory's ``Learner`` vs
 The update reads top to bottom like CleanRL's ``ppo_continuous_action.py``: advantages per
 batch, flatten, then epochs x minibatches of clipped-surrogate + value - entropy, gradient
 clipping, and the diagnostics logged under ``losses/``.
+
+A net with a recurrent core (``ppo.memory`` > 0) trains it by truncated backpropagation
+through time over the minibatches' segments (:meth:`Learner.replay_memory`).
 """
 
 from __future__ import annotations
@@ -95,7 +98,7 @@ class Learner:
         lag = self.version - s.policy_version
         t_prep = time.perf_counter() - t0
 
-        data = self._to_device(s)
+        data = self.device_data(s)
         n = s.n
         # Restored if any minibatch's loss or gradient is not finite: such an update is
         # skipped whole, and non-finite weights never leave the learner.
@@ -201,10 +204,54 @@ class Learner:
                                     frames.device, frames.dtype)
         return torch.index_select(frames, 0, rows, out=self._gather_buf[:len(rows)])
 
+    def device_data(self, s: Samples) -> dict[str, torch.Tensor]:
+        """:meth:`_to_device`, and for a recurrent core each row's stored ``memory_in`` and
+        ``chain_start``: what :meth:`evaluate_rows` reads."""
+        d = self._to_device(s)
+        if self.net.memory:
+            if s.memory_in is None or s.memory_in.shape[1:] != (self.net.memory,):
+                got = None if s.memory_in is None else tuple(s.memory_in.shape)
+                raise ValueError(f"samples carry memory_in of shape {got}; the learner's core "
+                                 f"needs (N, {self.net.memory})")
+            d["memory_in"] = torch.from_numpy(s.memory_in).to(self.device)
+            d["chain_start"] = torch.from_numpy(s.chain_start).to(self.device)
+        return d
+
+    def replay_memory(self, h: torch.Tensor, d: dict[str, torch.Tensor],
+                      mb: torch.Tensor) -> torch.Tensor:
+        """The core's outputs ``(len(mb), M)`` for the merged features ``h`` of rows ``mb``,
+        with gradients through the recurrence (truncated BPTT).
+
+        ``mb`` holds whole segments (:func:`~learner.samples.minibatch_rows`: contiguous rows,
+        each starting at a multiple of ``ppo.segment_steps`` or where ``mb`` jumps). Each
+        segment starts from its first row's stored ``memory_in``, restarts from the stored
+        state at every ``chain_start`` row (zeros at an episode start) and otherwise carries
+        the previous row's output: the segments step side by side, one row each per step.
+        """
+        n = len(mb)
+        seg = torch.ones(n, dtype=torch.bool, device=mb.device)
+        seg[1:] = mb[1:] != mb[:-1] + 1
+        seg |= mb % self.cfg.segment_steps == 0
+        reset = seg | d["chain_start"][mb]
+        seg_id = torch.cumsum(seg.long(), 0) - 1
+        step = torch.arange(n, device=mb.device) - torch.nonzero(seg).squeeze(1)[seg_id]
+        n_seg, n_steps = int(seg_id[-1]) + 1, int(step.max()) + 1
+        grid = torch.full((n_seg, n_steps), -1, dtype=torch.long, device=mb.device)
+        grid[seg_id, step] = torch.arange(n, device=mb.device)  # position in mb, -1: padding
+        stored = d["memory_in"][mb]
+        memory = stored.new_zeros(n_seg, self.net.memory)
+        outs = []
+        for k in range(n_steps):
+            pos = grid[:, k].clamp(min=0)  # padded entries run on a real row; never read
+            restart = (reset[pos] & (grid[:, k] >= 0)).unsqueeze(1)
+            memory = self.net.core(h[pos], torch.where(restart, stored[pos], memory))
+            outs.append(memory)
+        return torch.stack(outs, 1)[seg_id, step]
+
     def evaluate_rows(self, d: dict[str, torch.Tensor], mb: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
         """``(logp, entropy, value, frames encoded per sample)`` of rows ``mb`` of the device
-        data ``d`` (:meth:`_to_device`), with gradients."""
+        data ``d`` (:meth:`device_data`), with gradients."""
         index = d["history_index"][mb]  # (M, history) into frames_m
         if not self.net.per_frame:
             logp, ent, value = self.net.evaluate_actions(
@@ -215,6 +262,11 @@ class Learner:
         # every sample whose history holds it (and its gradient accumulates there).
         frames, inverse = torch.unique(index, return_inverse=True)
         feats = self.net.encode_frames(_metres(self._gather(d["frames_m"], frames)))[inverse]
+        if self.net.memory:
+            h = self.net.features(None, d["velocity"][mb], d["goal"][mb], frame_features=feats)
+            logp, ent, value = self.net.evaluate_heads(self.replay_memory(h, d, mb),
+                                                       d["action"][mb])
+            return logp, ent, value, len(frames) / len(mb)
         logp, ent, value = self.net.evaluate_actions(
             None, d["velocity"][mb], d["goal"][mb], d["action"][mb], frame_features=feats)
         return logp, ent, value, len(frames) / len(mb)

@@ -208,7 +208,7 @@ def check_network(saved: C.TrainConfig, cfg: C.TrainConfig, env_cfg: Any, what: 
                   theirs: str) -> None:
     """ConfigError unless ``cfg`` builds the network ``saved`` trained: same PPO network
     options and the same depth input. ``what`` names the operation, ``theirs`` the source."""
-    for key in ("learn_std", "encoder", "frame_features"):
+    for key in ("learn_std", "encoder", "frame_features", "memory"):
         if getattr(saved.ppo, key) != getattr(cfg.ppo, key):
             raise C.ConfigError(
                 f"ppo.{key} cannot change on {what} (the network differs): {theirs} has "

@@ -8,6 +8,10 @@ result equals ``actors.rebuild_history`` row for row (``tests/test_learner.py`` 
 
 Advantages and returns are computed per batch (rows of different batches never chain: every
 slot's last row is terminal or cut), with GAE or Monte-Carlo returns (:mod:`learner.ppo`).
+
+For a recurrent core each row keeps the state it acted from (``memory_in``) and whether it
+starts a chain (``chain_start``: its slot's first row in its batch, or the row after its
+episode ended), where the learner's replay of the core restarts from the stored state.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 import torch
 
 from actors import history_index
-from actors.batch import needs_bootstrap
+from actors.batch import needs_bootstrap, slot_first_rows
 from learner import ppo
 
 
@@ -36,6 +40,8 @@ class Samples:
     advantages: np.ndarray  # (N,) float32
     returns: np.ndarray  # (N,) float32, the value targets
     policy_version: np.ndarray  # (N,) int64, the acting version of each row
+    memory_in: np.ndarray | None = None  # (N, M) float32, the state each row acted from
+    chain_start: np.ndarray | None = None  # (N,) bool, the core's replay restarts here
 
     @property
     def n(self) -> int:
@@ -87,11 +93,25 @@ def advantages_and_returns(batch, gamma: float, lam: float | None,
     return ppo.gae(reward, batch.value, batch.terminated, cut, boot, gamma, lam)
 
 
+def chain_starts(batch) -> np.ndarray:
+    """(N,) bool: rows whose slot has no earlier row in ``batch`` or whose previous row ended
+    its episode (terminated or truncated): no recurrent state runs into them from a row."""
+    start = slot_first_rows(batch.slot)
+    ended = batch.terminated | batch.truncated
+    start[1:] |= ended[:-1]
+    return start
+
+
 def flatten(batches: list, gamma: float, lam: float | None,
             reward_scale: float = 1.0) -> Samples:
-    """Concatenate ``batches`` (decoded, validated) into one :class:`Samples`."""
+    """Concatenate ``batches`` (decoded, validated) into one :class:`Samples`; they must
+    share one recurrent state size (``memory``)."""
     if not batches:
         raise ValueError("flatten() needs at least one batch")
+    memory = {b.memory for b in batches}
+    if len(memory) > 1:
+        raise ValueError(f"flatten() needs batches of one recurrent state size; got memory "
+                         f"{sorted(memory)}")
     index, adv, ret, version = [], [], [], []
     h, w = batches[0].height, batches[0].width
     # every batch's frames, then its context frames, written once into the one table
@@ -116,4 +136,5 @@ def flatten(batches: list, gamma: float, lam: float | None,
         frames_mm=frames, history_index=np.concatenate(index),
         velocity=cat("velocity"), goal=cat("goal"), action=cat("action"), logp=cat("logp"),
         value=cat("value"), advantages=np.concatenate(adv), returns=np.concatenate(ret),
-        policy_version=np.concatenate(version))
+        policy_version=np.concatenate(version), memory_in=cat("memory_in"),
+        chain_start=np.concatenate([chain_starts(b) for b in batches]))

@@ -283,13 +283,17 @@ class Trainer:
 
     def _inconsistent(self, batch: TrajectoryBatch, actor: int) -> str | None:
         """Why a well-formed batch cannot be trained on here, or None: another camera's
-        geometry, a policy version the learner never published, or another actor's id."""
+        geometry, another recurrent state size, a policy version the learner never
+        published, or another actor's id."""
         net = self.learner.net
         want = (net.height, net.width, net.history)
         got = (batch.height, batch.width, batch.history)
         if got != want:
             return (f"its depth is {got[1]}x{got[0]} with history {got[2]}, the learner's "
                     f"network takes {want[1]}x{want[0]} with history {want[2]}")
+        if batch.memory != net.memory:
+            return (f"its rows carry a recurrent state of {batch.memory} (memory_in), the "
+                    f"learner's network has memory {net.memory}")
         if batch.policy_version > self.learner.version:
             return (f"policy_version {batch.policy_version} is newer than the learner's "
                     f"{self.learner.version} (no such weights were published)")

@@ -21,7 +21,11 @@ The contract (``docs/contracts.md`` has an example)::
              (applied inside the graph: feed raw metres and radians)
     action:  low [2], high [2], names
     control: dt_s, goal_radius_m, goal_input ("goal" | "waypoint"; absent = "goal")
-    policy:  encoder ("stacked" | "per_frame"), frame_features, learn_std
+    policy:  encoder ("stacked" | "per_frame"), frame_features, learn_std; memory (M, with
+             a recurrent core)
+    memory:  (a recurrent core only) size M, input "memory_in", output "memory_out",
+             initial "zeros": the graph also takes memory_in [batch, M] and gives
+             memory_out [batch, M], the robot's state before and after the step
     source:  checkpoint, update, agent_steps, sha256
     camera_mount: height_m, forward_m
 
@@ -54,6 +58,8 @@ KEY_CONFIG = "depthswarm.config_toml"
 INPUT_NAMES = ("depth_m", "velocity", "goal")
 GOAL_INPUTS = ("goal", "waypoint")
 OUTPUT_NAMES = ("action", "log_std")
+MEMORY_IN, MEMORY_OUT = "memory_in", "memory_out"  # a recurrent core's state, in and out
+MAX_MEMORY = 1024
 ENCODERS = ("stacked", "per_frame")
 MAX_NUMBER_CHARS = 40  # no contract value needs more digits; a longer literal is refused
 MAX_DEPTH = 16  # nesting of the contract JSON (it uses 3)
@@ -112,6 +118,8 @@ class Contract:
     goal_input: str = "goal"
     """What to pass as ``goal``: the goal itself, or (``"waypoint"``) the next waypoint of a
     global planner's path round the mapped walls and obstacles, as the policy trained."""
+    memory: int = 0
+    """The recurrent state size M (0: none): ``memory_in`` / ``memory_out`` of the graph."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -252,9 +260,23 @@ class Contract:
         if encoder not in ENCODERS:
             raise ContractError(f"{source}: contract policy.encoder={encoder!r}; allowed: "
                                 f"{' | '.join(ENCODERS)}")
+        memory = 0
+        if "memory" in raw:
+            memory = get("memory.size", int, 1, MAX_MEMORY)
+            if get("policy.memory", int) != memory:
+                raise ContractError(f"{source}: contract policy.memory="
+                                    f"{_show(raw['policy']['memory'])} differs from "
+                                    f"memory.size={memory}")
+            outputs = raw.get("outputs")
+            if not isinstance(outputs, list) or MEMORY_OUT not in outputs:
+                raise ContractError(f"{source}: contract outputs {_show(outputs)} lack "
+                                    f"{MEMORY_OUT!r} (memory.size={memory})")
         want = {"depth_m": [None, history, height, width], "velocity": [None, 2],
-                "goal": [None, 2]}
+                "goal": [None, 2], **({MEMORY_IN: [None, memory]} if memory else {})}
         inputs = get("inputs", dict)
+        if not memory and MEMORY_IN in inputs:
+            raise ContractError(f"{source}: contract input {MEMORY_IN} needs a contract "
+                                "memory entry (memory.size); it has none")
         for name, shape in want.items():
             got = inputs.get(name)
             if not isinstance(got, list) or len(got) != len(shape) or any(
@@ -278,7 +300,7 @@ class Contract:
             encoder=encoder, render_scale=get("depth.render_scale", int, 1, 64),
             source_checkpoint=str(src.get("checkpoint", "")),
             source_update=update if isinstance(update, int) else None,
-            views=views, goal_input=goal_input, raw=raw)
+            views=views, goal_input=goal_input, memory=memory, raw=raw)
 
 
 def _show(v: Any, limit: int = 60) -> str:

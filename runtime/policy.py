@@ -31,6 +31,12 @@ time, and the robot stops (status ``"future_stamp"``) until a correctly stamped 
 frame :meth:`Policy.push` took without ``now_s`` that turns out ahead of ``act``'s now is the
 same fault: the history (which holds it) is dropped.
 
+A policy with a recurrent core (``contract.memory`` = M > 0) also keeps the robot's state
+(``policy.memory``, ``(M,)``): zeros after :meth:`Policy.reset` (a new run; the stream
+controller resets it at a new goal too) and whenever the history is dropped after a fault,
+or the network's output was not finite; each run of the network steps it (once per new frame,
+as in training).
+
 A policy trained with a rig of cameras (``contract.views`` > 1, e.g. two 100-degree views
 back to back for 200 degrees) takes one frame per view, in the rig's column order (leftmost
 view first; ``contract.view_yaws_deg`` says where each camera looks), and one
@@ -52,7 +58,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from runtime.contract import INPUT_NAMES, KEY_CONFIG, Contract, ContractError
+from runtime.contract import (
+    INPUT_NAMES,
+    KEY_CONFIG,
+    MEMORY_IN,
+    MEMORY_OUT,
+    Contract,
+    ContractError,
+)
 from runtime.preprocess import Camera, FrameError, Resampler, check_frame
 
 METHODS = ("auto", "point", "area")
@@ -169,25 +182,36 @@ class Model:
         self.contract = Contract.from_metadata(meta, str(path))
         self.config_toml: str | None = meta.get(KEY_CONFIG)
         names = [i.name for i in self.session.get_inputs()]
-        if sorted(names) != sorted(INPUT_NAMES):
+        self.inputs = (*INPUT_NAMES, *((MEMORY_IN,) if self.contract.memory else ()))
+        if sorted(names) != sorted(self.inputs):
             raise ContractError(f"{str(path)!r}: model inputs {names}; expected "
-                                f"{list(INPUT_NAMES)}")
+                                f"{list(self.inputs)}")
         self.outputs = [o.name for o in self.session.get_outputs()]
-        if "action" not in self.outputs:
-            raise ContractError(f"{str(path)!r}: model outputs {self.outputs} lack 'action'")
+        needs = ["action", *([MEMORY_OUT] if self.contract.memory else [])]
+        if any(k not in self.outputs for k in needs):
+            raise ContractError(f"{str(path)!r}: model outputs {self.outputs} lack one of "
+                                f"{needs}")
         self._shapes = tensor_shapes(self.contract)
         _check_graph(self.session, self._shapes, str(path))
 
-    def run(self, depth_m: np.ndarray, velocity: np.ndarray, goal: np.ndarray
-            ) -> dict[str, np.ndarray]:
+    def run(self, depth_m: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
+            memory: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """One batched forward pass: ``depth_m (B, history, H, W)`` metres, ``velocity
         (B, 2)``, ``goal (B, 2)`` -> ``{"action": (B, 2), "log_std": (B, 2)}`` (the
-        Gaussian's mean, unclipped, and its log-std)."""
+        Gaussian's mean, unclipped, and its log-std). A recurrent model also takes the
+        robots' states ``memory (B, M)`` (None: zeros, an episode start) and gives the new
+        ones as ``"memory_out"``."""
         feeds = {"depth_m": np.ascontiguousarray(depth_m, dtype=np.float32),
                  "velocity": np.ascontiguousarray(velocity, dtype=np.float32),
                  "goal": np.ascontiguousarray(goal, dtype=np.float32)}
         b = feeds["depth_m"].shape[0] if feeds["depth_m"].ndim == 4 else None
-        for k in INPUT_NAMES:
+        m = self.contract.memory
+        if m:
+            feeds[MEMORY_IN] = (np.zeros((b or 0, m), np.float32) if memory is None
+                                else np.ascontiguousarray(memory, dtype=np.float32))
+        elif memory is not None:
+            raise ValueError(f"memory= needs a recurrent policy; {str(self.path)!r} has none")
+        for k in self.inputs:
             tail = self._shapes[k]
             if feeds[k].shape[1:] != tail or feeds[k].shape[0] != b:
                 raise ValueError(f"{k} must have shape (batch, {', '.join(map(str, tail))}) "
@@ -197,8 +221,9 @@ class Model:
 
 def tensor_shapes(c: Contract) -> dict[str, tuple[int, ...]]:
     """Each model input's and output's shape after the batch dimension, from the contract."""
+    memory = {MEMORY_IN: (c.memory,), MEMORY_OUT: (c.memory,)} if c.memory else {}
     return {"depth_m": (c.history, c.height, c.width), "velocity": (2,), "goal": (2,),
-            "action": (2,), "log_std": (2,)}
+            "action": (2,), "log_std": (2,), **memory}
 
 
 def _check_graph(session, want: dict[str, tuple[int, ...]], source: str) -> None:
@@ -286,6 +311,7 @@ class Policy:
         self._low = np.asarray(c.action_low, dtype=np.float32)
         self._high = np.asarray(c.action_high, dtype=np.float32)
         self._hist = np.empty((1, c.history, c.height, c.width), dtype=np.float32)
+        self._memory = np.zeros((1, c.memory), np.float32)
         self.reset()
 
     @property
@@ -302,12 +328,23 @@ class Policy:
                       future_tolerance_s=self.future_tolerance_s)
 
     def reset(self) -> None:
-        """Forget the history, the last frame's time and the last command (a new run)."""
+        """Forget the history, the last frame's time, the last command and the recurrent
+        state (a new run)."""
         self.frames = 0  # frames pushed since the reset
         self.last_frame_s: float | None = None
         self.last_command = Command(0.0, 0.0)
         self.status = "no_frame"
         self.clock_fault: str | None = None  # set by a future-stamped frame until a good one
+        self.reset_memory()
+
+    def reset_memory(self) -> None:
+        """Zero the recurrent state (an episode start: a new goal, a dropped history)."""
+        self._memory[:] = 0.0
+
+    @property
+    def memory(self) -> np.ndarray:
+        """A copy of the ``(M,)`` recurrent state (``(0,)`` without a core)."""
+        return self._memory[0].copy()
 
     @property
     def history(self) -> np.ndarray:
@@ -403,6 +440,7 @@ class Policy:
             # holds it is dropped so a correctly stamped frame can be the newest again
             self.faults["future_stamp"] += 1
             self.frames, self.last_frame_s = 0, None
+            self.reset_memory()  # what it remembered came with those frames
             self.clock_fault = "future_stamp"
         if depth is not None:
             t = now if stamp_s is None else finite_time(stamp_s, "stamp_s")
@@ -431,10 +469,15 @@ class Policy:
             self.status = "held"
             return self.last_command
         vel = self.last_command if velocity is None else _pair(velocity, "velocity")
-        out = self.model.run(self._hist, np.asarray([vel], np.float32),
-                             np.asarray([g], np.float32))["action"][0]
+        res = self.model.run(self._hist, np.asarray([vel], np.float32),
+                             np.asarray([g], np.float32),
+                             self._memory if self.contract.memory else None)
+        out = res["action"][0]
         if not np.isfinite(out).all():
+            self.reset_memory()
             return self._stop("bad_output")
+        if self.contract.memory:
+            self._memory[:] = res[MEMORY_OUT]
         a = np.clip(out, self._low, self._high)
         self.last_command = Command(float(a[0]), float(a[1]))
         self.status = "ok"

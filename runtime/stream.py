@@ -311,11 +311,19 @@ class StreamController:
         self.accepted("odometry")
 
     def on_goal(self, x: float, y: float) -> None:
-        """A goal position in the odometry frame."""
+        """A goal position in the odometry frame (a new one starts the policy's recurrent
+        state afresh, as an episode does in training)."""
         with self._input("goal", "bad_goal"):
             _finite("goal", (("x", x), ("y", y)))
-        self._goal = (float(x), float(y))
+        goal = (float(x), float(y))
+        if goal != self._goal:
+            self._new_goal()
+        self._goal = goal
         self.accepted("goal")
+
+    def _new_goal(self) -> None:
+        if self.policy is not None:
+            self.policy.reset_memory()
 
     def on_path(self, points) -> None:
         """A planner's path to the goal, ``(x, y)`` points in the odometry frame from the
@@ -334,6 +342,8 @@ class StreamController:
                                  f"{pts.shape}")
             if not np.isfinite(pts).all():
                 raise ValueError("path has a non-finite point; every point must be finite")
+        if self._path is None or not np.array_equal(self._path[-1], pts[-1]):
+            self._new_goal()  # the path's last point is the goal
         self._path, self._segment = pts, 0
         self.accepted("path")
 

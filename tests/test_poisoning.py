@@ -10,7 +10,7 @@ import torch
 
 import envsim
 from actors import BatchFormatError, RolloutWorker, TrajectoryBatch
-from actors.batch import ARRAYS, DEPTH_ARRAYS, FLOAT_BOUNDS, depth_mm_range
+from actors.batch import ARRAYS, DEPTH_ARRAYS, FLOAT_BOUNDS, MEMORY_ARRAYS, depth_mm_range
 from learner import checkpoint as ckpt
 from learner import config as C
 from learner.learner import Learner
@@ -55,7 +55,8 @@ def test_finite_but_absurd_values_are_rejected(good_batch, name, value):
 
 
 def test_every_float_array_has_a_bound_and_real_batches_fit(good_batch):
-    floats = {name for name, (dtype, _) in ARRAYS.items() if dtype == "<f4"}
+    floats = {name for name, (dtype, _) in {**ARRAYS, **MEMORY_ARRAYS}.items()
+              if dtype == "<f4"}
     assert set(FLOAT_BOUNDS) == floats  # a float array without a bound would go unchecked
     for name, (lo, hi) in FLOAT_BOUNDS.items():
         arr = getattr(good_batch, name)
