@@ -368,9 +368,9 @@ class RolloutWorker:
         return self.collect().to_bytes()
 
     def stats(self) -> dict[str, Any]:
-        """Counters since construction (agent_steps, episodes, env_errors, timings, ...) and
-        the OS process id (a restarted Ray actor has a new one)."""
-        return {"actor_id": self.actor_id, "pid": os.getpid(),
+        """Counters since construction (agent_steps, episodes, env_errors, timings, ...), the
+        OS process id (a restarted Ray actor has a new one) and its nice value."""
+        return {"actor_id": self.actor_id, "pid": os.getpid(), "niceness": os.nice(0),
                 "policy_version": self.policy_version, "stage": self.stage, **self._stats,
                 # the part of env_s spent rendering depth (rebuilt envs restart their count)
                 "render_s": float(sum(env.render_s for env in self.envs))}

@@ -375,6 +375,12 @@ class RunConfig:
                                choices=GL_BACKENDS, optional=True)
     learner_threads: int = _f(0, "torch CPU threads of the learner; 0 = torch default", "int",
                               lo=0, hi=1024)
+    actor_niceness: int = _f(15, "niceness the rollout actors and validation tasks of a "
+                             "private local Ray add to the learner's (Ray's worker_niceness; "
+                             "a cluster's workers take RAY_worker_niceness at `ray start`): "
+                             "at 15, Ray's default, the learner's threads take the cores from "
+                             "the actors during an update; at 0 they share them", "int",
+                             lo=0, hi=19)
     eval_every: int = _f(0, "validate every N updates on eval_suite's validation seeds "
                          "(eval/* metrics, checkpoints/best.pt); 0 = never", "int",
                          lo=0, hi=10**7)

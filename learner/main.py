@@ -315,7 +315,8 @@ def _start_ray(cfg: C.TrainConfig) -> Any:
     if cfg.run.address is None:
         info = ray.init(address="local", num_cpus=max(1, cfg.rollout.actors),
                         include_dashboard=False, log_to_driver=True, configure_logging=True,
-                        logging_level="WARNING")
+                        logging_level="WARNING",
+                        _system_config={"worker_niceness": cfg.run.actor_niceness})
         print(f"[ray] started a private local Ray ({max(1, cfg.rollout.actors)} CPUs, GCS "
               f"{info.address_info['gcs_address']}); --address auto or HOST:PORT joins a "
               "cluster instead", file=sys.stderr)

@@ -64,7 +64,8 @@ def test_two_ray_actors_train_three_updates(tmp_path):
               "--set", "ppo.minibatches=2", "--set", "ppo.epochs=2",
               # 4 robots x 8 steps = one update per fragment (the default curriculum draws
               # 2-6 robots per episode, so its update count would depend on the draws)
-              "--set", 'env.scenario="square"')
+              "--set", 'env.scenario="square"',
+              "--set", "run.actor_niceness=3")  # not Ray's default 15: it must reach the actors
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "[done] 3 updates" in out.stdout
 
@@ -97,6 +98,7 @@ def test_two_ray_actors_train_three_updates(tmp_path):
     assert actors["mode"] == "ray" and len(actors["actors"]) == 2
     for a in actors["actors"]:
         assert a["node_id"] and a["restarts"] == 0
+        assert a["stats"]["niceness"] == min(19, os.nice(0) + 3)  # added to the learner's
         assert a["stats"]["policy_version"] >= 0  # learner weights, not the worker's own (-1)
     # asynchronous: a slow actor may still be on version 0, but updated weights reached actors
     assert max(a["stats"]["policy_version"] for a in actors["actors"]) > 0
