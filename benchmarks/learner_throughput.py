@@ -16,6 +16,9 @@ stays short; samples/s counts sample passes (rows x epochs) per wall-clock secon
 - ``--baseline plain-conv``: the identical update with the per-frame encoder's first layer
   trained as the plain ``Conv2d`` instead of its space-to-depth form
   (``actors.policy.SpaceToDepthConv2d``): what that rewrite buys on this CPU.
+- ``--baseline memory``: the same update with the recurrent core (``ppo.memory = 128``, the
+  ``memory`` preset; its batches come from a worker with that net, so rows carry
+  ``memory_in``): the ratio is what the core's truncated BPTT costs.
 
     python benchmarks/learner_throughput.py [--samples 4096] [--epochs 1] [--no-append]
 """
@@ -42,9 +45,10 @@ from learner.learner import Learner  # noqa: E402
 # isort: on
 
 
-def make_batches(samples: int, fragment_steps: int) -> list:
+def make_batches(samples: int, fragment_steps: int, ppo: C.PPOConfig | None = None) -> list:
     threads = torch.get_num_threads()
-    w = RolloutWorker(0, None, "square", n_envs=2, fragment_steps=fragment_steps, seed=0)
+    w = RolloutWorker(0, None, "square", n_envs=2, fragment_steps=fragment_steps, seed=0,
+                      policy_config=None if ppo is None else C.policy_options(ppo))
     torch.set_num_threads(threads)  # the worker pins the process to one thread
     try:
         b = TrajectoryBatch.from_bytes(w.collect_bytes())
@@ -74,7 +78,8 @@ def rate(batches: list, ppo: C.PPOConfig, threads: int, repeats: int,
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--baseline", choices=("stacked", "1-thread", "plain-conv"), default="stacked")
+    p.add_argument("--baseline", choices=("stacked", "1-thread", "plain-conv", "memory"),
+                   default="stacked")
     p.add_argument("--samples", type=int, default=4096, help="rows per update")
     p.add_argument("--fragment-steps", type=int, default=128,
                    help="steps per copied fragment (the default config's)")
@@ -94,11 +99,16 @@ def main() -> None:
                     args.repeats)
     elif args.baseline == "plain-conv":
         base = rate(batches, ppo, args.threads, args.repeats, plain_conv=True)
+    elif args.baseline == "memory":
+        core = replace(ppo, memory=C.preset("memory").ppo.memory)
+        base = rate(make_batches(n, args.fragment_steps, core), core, args.threads,
+                    args.repeats)
     else:
         base = rate(batches, ppo, 1, args.repeats)
     ratio = fast / base
     what = {"stacked": "the stacked network", "1-thread": "1 thread",
-            "plain-conv": "the plain first convolution"}[args.baseline]
+            "plain-conv": "the plain first convolution",
+            "memory": "the recurrent core"}[args.baseline]
     print(f"learner update, {n} samples x {args.epochs} epoch(s), minibatch "
           f"{n // ppo.minibatches}: {fast:.0f} samples/s ({ppo.encoder}, segments "
           f"{ppo.segment_steps}, {args.threads} threads), {base:.0f} samples/s with {what}; "
@@ -113,6 +123,8 @@ def main() -> None:
                            ["space-to-depth samples/s", "plain samples/s"]),
             "1-thread": ("Learner samples/s (default PPO update, CPU)",
                          ["samples/s", "1-thread samples/s"]),
+            "memory": ("Learner samples/s: default network vs the recurrent core (CPU)",
+                       ["default samples/s", "memory = 128 samples/s"]),
         }[args.baseline]
         append_row(
             title, ["samples x epochs", "minibatch", "threads", *cols, "ratio", "machine"],
