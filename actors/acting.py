@@ -548,7 +548,11 @@ def _onnx_graphs(net: PolicyNet) -> dict[str, Any]:
                                    "gate_n_in")], "gate_n")
         # n + z * (memory_in - n): torch's own order of the same sum
         step = g.node("Mul", [z, g.node("Sub", ["memory_in", n], "gru_diff")], "gru_step")
-        return g.node("Add", [n, step], "memory_out")
+        # onnxruntime's float32 Tanh and Sigmoid reach 1 + 2 ulp for large inputs (torch's
+        # stay <= 1); the state is a convex mix of tanh outputs, in [-1, 1] as the wire asks
+        return g.node("Clip", [g.node("Add", [n, step], "gru_out"),
+                               g.const("minus_one", np.float32(-1.0)),
+                               g.const("plus_one", np.float32(1.0))], "memory_out")
 
     def info(name, shape):
         return helper.make_tensor_value_info(name, f32, shape)

@@ -555,7 +555,7 @@ def _check_semantics(b: TrajectoryBatch) -> None:
             lo, hi = FLOAT_BOUNDS[name]
             if arr.min() < lo or arr.max() > hi:
                 raise BatchFormatError(
-                    f"array {name!r} holds values in [{arr.min():.4g}, {arr.max():.4g}]; "
+                    f"array {name!r} holds values in [{arr.min():.9g}, {arr.max():.9g}]; "
                     f"allowed [{lo:g}, {hi:g}] (physical bounds of the env)")
         if dtype == "|b1" and arr.size and arr.view(np.uint8).max() > 1:
             raise BatchFormatError(f"array {name!r} is bool but holds values other than 0 and 1")

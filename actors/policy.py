@@ -492,10 +492,11 @@ class FrameFeatureCache:
         return m
 
     def store_memory(self, slots: np.ndarray, memory) -> None:
-        """Keep the slots' ``(n, M)`` state after this step."""
+        """Keep the slots' ``(n, M)`` state after this step, within the GRU's [-1, 1] (an
+        inference backend's float32 rounding may overshoot it by an ulp or two)."""
         if isinstance(memory, torch.Tensor):
             memory = memory.detach().numpy()
-        self._memory[np.asarray(slots, np.int64)] = memory
+        self._memory[np.asarray(slots, np.int64)] = np.clip(memory, -1.0, 1.0)
 
     @torch.no_grad()
     def push(self, slots: np.ndarray, frames_m, restart: np.ndarray) -> torch.Tensor:

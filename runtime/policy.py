@@ -312,6 +312,7 @@ class Policy:
         self._high = np.asarray(c.action_high, dtype=np.float32)
         self._hist = np.empty((1, c.history, c.height, c.width), dtype=np.float32)
         self._memory = np.zeros((1, c.memory), np.float32)
+        self._memory_in = np.zeros((1, c.memory), np.float32)  # what the newest frame acted from
         self.reset()
 
     @property
@@ -340,6 +341,7 @@ class Policy:
     def reset_memory(self) -> None:
         """Zero the recurrent state (an episode start: a new goal, a dropped history)."""
         self._memory[:] = 0.0
+        self._memory_in[:] = 0.0
 
     @property
     def memory(self) -> np.ndarray:
@@ -442,6 +444,7 @@ class Policy:
             self.frames, self.last_frame_s = 0, None
             self.reset_memory()  # what it remembered came with those frames
             self.clock_fault = "future_stamp"
+        fresh = False  # this call pushed a new frame: the recurrent core steps once per frame
         if depth is not None:
             t = now if stamp_s is None else finite_time(stamp_s, "stamp_s")
             if is_ahead(t, now, tol):  # a clock fault: never the newest frame
@@ -450,6 +453,7 @@ class Policy:
                 self.clock_fault = "future_stamp"
             elif self.last_frame_s is None or t > self.last_frame_s:
                 self.push(depth, t)
+                fresh = True
             else:  # an old or repeated frame is not news; still check what it is
                 self.check(depth)
         if goal is None:
@@ -469,15 +473,19 @@ class Policy:
             self.status = "held"
             return self.last_command
         vel = self.last_command if velocity is None else _pair(velocity, "velocity")
+        if fresh:
+            self._memory_in[:] = self._memory
+        # an old or repeated frame acts again from the state its frame acted from, and the
+        # state does not move: training steps the core once per new frame
         res = self.model.run(self._hist, np.asarray([vel], np.float32),
                              np.asarray([g], np.float32),
-                             self._memory if self.contract.memory else None)
+                             self._memory_in if self.contract.memory else None)
         out = res["action"][0]
         if not np.isfinite(out).all():
             self.reset_memory()
             return self._stop("bad_output")
-        if self.contract.memory:
-            self._memory[:] = res[MEMORY_OUT]
+        if self.contract.memory and fresh:  # within [-1, 1] (float32 tanh may overshoot)
+            self._memory[:] = np.clip(res[MEMORY_OUT], -1.0, 1.0)
         a = np.clip(out, self._low, self._high)
         self.last_command = Command(float(a[0]), float(a[1]))
         self.status = "ok"

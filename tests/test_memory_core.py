@@ -422,6 +422,44 @@ def test_runtime_policy_steps_and_resets_the_state(memory_onnx):
     assert pol.status == "future_stamp" and not pol.memory.any()
 
 
+def test_a_repeated_or_older_frame_acts_again_without_stepping_the_state(memory_onnx):
+    """The core steps once per new frame, as in training: an old or repeated frame gives the
+    command of its frame again and leaves the state where it was."""
+    pol = runtime.Policy(runtime.Model(memory_onnx[1]["path"]), stop_at_goal=False)
+    frame = np.full((40, 48), 1500, np.uint16)
+    first = pol.act(frame, (0.3, 0.0), (3.0, 0.4), stamp_s=0.0, now_s=0.0)
+    state = pol.memory
+    assert np.abs(state).max() > 1e-4
+    for stamp in (0.0, -0.5):  # the same stamp again, then an older one
+        again = pol.act(frame, (0.3, 0.0), (3.0, 0.4), stamp_s=stamp, now_s=0.1)
+        assert pol.frames == 1 and pol.status == "ok"
+        assert np.array_equal(pol.memory, state)
+        np.testing.assert_allclose(again, first, rtol=0, atol=1e-6)
+    pol.act(frame, (0.3, 0.0), (3.0, 0.4), stamp_s=0.2, now_s=0.2)  # a new frame steps it
+    assert pol.frames == 2 and not np.array_equal(pol.memory, state)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_saturated_state_stays_on_the_wire(backend):
+    """A GRU driven to saturation (n gate tanh(8.26), z ~ 0): onnxruntime's float32 Tanh
+    gives 1 + 1 ulp there; the state kept, and sent as memory_in, stays within [-1, 1], so
+    the worker's own batch passes the wire's bound."""
+    w = RolloutWorker(0, envsim.EnvConfig(max_steps=50), "square", n_envs=1, fragment_steps=3,
+                      seed=3, policy_config=POLICY, inference=backend)
+    sd = {k: v.detach().clone() for k, v in w.policy.state_dict().items()}
+    sd["gru.weight_ih"].zero_()
+    sd["gru.weight_hh"].zero_()
+    sd["gru.bias_ih"][M:2 * M] = -30.0  # z = sigmoid(-30): the state is the n gate
+    sd["gru.bias_ih"][2 * M:] = 8.25765  # where onnxruntime's Tanh rounds above 1
+    w.set_weights({k: v.numpy() for k, v in sd.items()}, 0)
+    try:
+        b = w.collect()
+        TrajectoryBatch.from_bytes(b.to_bytes())
+    finally:
+        w.close()
+    assert 0.999 < b.memory_in.max() <= 1.0
+
+
 def test_stream_controller_starts_the_state_afresh_at_a_new_goal(memory_onnx):
     _, r, _ = memory_onnx
     ctl = runtime.StreamController(runtime.Policy(runtime.Model(r["path"]), stop_at_goal=False))
