@@ -161,6 +161,13 @@ class Learner:
             # the optimisation alone (forward + backward + Adam), without batch preparation
             "learner/epoch_samples_per_s": n * epochs_run / dt_epochs if dt_epochs > 0 else 0.0,
         })
+        # The update's tensors are free now; glibc keeps them for the next update (all of
+        # them, or up to actors.memory.KEEP_FREE resident when that is set: its heap fragments
+        # when updates vary in size). No-op unless tune_allocator() ran in this process.
+        from actors.memory import release_free_memory
+
+        del data, snapshot, s
+        release_free_memory()
         return out
 
     def _to_device(self, s: Samples) -> dict[str, torch.Tensor]:

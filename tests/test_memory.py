@@ -123,10 +123,12 @@ def test_ray_actors_get_the_settings(monkeypatch):
 
 
 UPDATES = r"""
-import json, torch
+import json, os, torch
 torch.set_num_threads(1)
-from actors.memory import tune_allocator
-tuned = bool(tune_allocator())
+from actors import memory
+tuned = bool(memory.tune_allocator())
+released, _release = [], memory.release_free_memory
+memory.release_free_memory = lambda keep=None: released.append(_release(keep)) or released[-1]
 import envsim
 from actors import RolloutWorker, TrajectoryBatch
 from learner import config as C
@@ -142,19 +144,73 @@ ppo = dataclasses.replace(cfg.ppo, update_agent_steps=32, minibatches=2, epochs=
                           segment_steps=8, target_kl=None)
 learner = Learner(env_cfg.camera.spec, ppo, seed=0)
 losses = [learner.train(part)["losses/total"] for part in (bs, bs[:1], bs)]
-print(json.dumps({"tuned": tuned, "losses": losses}))
+print(json.dumps({"tuned": tuned, "losses": losses, "released": released}))
 """
 
 
 @glibc
 def test_the_allocator_settings_change_no_loss():
-    """The same batches give bit-identical losses with and without the settings (one thread,
-    so the arithmetic's order is fixed)."""
+    """The same batches give bit-identical losses with and without the settings, and with
+    the free memory given back after every update (one thread, so the arithmetic's order is
+    fixed)."""
     on = json.loads(run_child(UPDATES, {}))
     off = json.loads(run_child(UPDATES, {memory.SWITCH: "off"}))
-    assert on["tuned"] and not off["tuned"]
-    assert on["losses"] == off["losses"]
+    trimmed = json.loads(run_child(UPDATES, {"DEPTHSWARM_MALLOC_KEEP_MB": "0"}))
+    assert on["tuned"] and not off["tuned"] and trimmed["tuned"]
+    assert on["losses"] == off["losses"] == trimmed["losses"]
     assert len(set(on["losses"])) == 3
+    # every update ends in release_free_memory; these small ones keep what they freed, unless
+    # nothing may be kept; untuned, it does nothing
+    assert len(on["released"]) == len(off["released"]) == len(trimmed["released"]) == 3
+    assert on["released"] == off["released"] == [0.0] * 3
+    assert sum(trimmed["released"]) > 0
+
+
+RELEASE = r"""
+import ctypes, json, os
+from actors import memory
+if os.environ.get("TUNE"):
+    memory.tune_allocator()
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+start = memory.rss_mb()
+blocks = []
+for _ in range(64):  # 256 MiB in 4 MiB blocks, each followed by a small one that stays
+    blocks.append(libc.malloc(4 << 20))
+    ctypes.memset(blocks[-1], 1, 4 << 20)
+    libc.malloc(64)
+for p in blocks:
+    libc.free(p)
+freed = memory.rss_mb()
+kept = memory.release_free_memory(1 << 30)
+after_kept = memory.rss_mb()
+released = memory.release_free_memory(64 << 20)
+print(json.dumps({"start": start, "freed": freed, "kept": kept, "after_kept": after_kept,
+                  "released": released, "end": memory.rss_mb()}))
+"""
+
+
+@glibc
+def test_the_keep_limit_is_read_and_checked():
+    assert memory.keep_free({}) is None and memory.keep_free({memory.KEEP_SWITCH: " "}) is None
+    assert memory.keep_free({memory.KEEP_SWITCH: "3072"}) == 3 * memory.GiB
+    for bad in ("-1", "lots", "nan"):
+        with pytest.raises(ValueError, match="DEPTHSWARM_MALLOC_KEEP_MB.*MiB >= 0"):
+            memory.keep_free({memory.KEEP_SWITCH: bad})
+
+
+def test_release_free_memory_keeps_at_most_the_limit():
+    """A tuned process keeps 256 MiB of freed blocks resident under a 1 GiB limit and gives
+    them back under a 64 MiB one; an untuned one (glibc unmaps such blocks itself) is left
+    alone."""
+    tuned = json.loads(run_child(RELEASE, {"TUNE": "1"}))
+    assert tuned["freed"] - tuned["start"] > 200  # the freed blocks stay resident ...
+    assert tuned["kept"] == 0 and tuned["after_kept"] >= tuned["freed"] - 1  # ... below 1 GiB
+    assert tuned["released"] > 200 and tuned["end"] < tuned["freed"] - 200
+    off = json.loads(run_child(RELEASE, {memory.SWITCH: "off"}))
+    assert off["freed"] - off["start"] < 50
+    assert off["kept"] == off["released"] == 0
 
 
 def test_reused_buffers_change_no_loss(batches_for_reuse):
