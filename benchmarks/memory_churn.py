@@ -15,7 +15,8 @@ the last half of ``--updates`` updates (the first ones grow the heap), from ``ge
 report is the resident memory per update (first, max, last-half median and slope, the peak
 within an update) beside the faults and CPU split, one row per variant; ``--variant
 NAME=VAR=VALUE,...`` adds this checkout with other environment variables (``MALLOC_ARENA_MAX``,
-``DEPTHSWARM_MALLOC_KEEP_MB`` for ``actors.memory.release_free_memory``, ...).
+``DEPTHSWARM_MALLOC_KEEP_MB`` for ``actors.memory.release_free_memory``,
+``LEARNER_FRAME_BUCKET`` for ``Learner.frame_bucket``, ...).
 
     python benchmarks/memory_churn.py [--baseline malloc-off] [--updates 16] [--rounds 2]
     python benchmarks/memory_churn.py --baseline ref --ref HEAD~1 --no-append
@@ -156,6 +157,8 @@ else:
         return (batches[:-1] if i % 3 == 1 else batches + batches[:1] if i % 3 == 2
                 else batches)
 learner = Learner(env_cfg.camera.spec, cfg.ppo, seed=0)
+if os.environ.get("LEARNER_FRAME_BUCKET"):  # a variant's encoder bucket (1: none)
+    learner.frame_bucket = int(os.environ["LEARNER_FRAME_BUCKET"])
 learner.train([TrajectoryBatch.from_bytes(pool[0])])
 state = copy.deepcopy(learner.state_dict())
 rows, last = [], None

@@ -28,6 +28,7 @@ from learner import ppo
 from learner.config import PPOConfig, policy_options
 from learner.samples import Samples, flatten, minibatch_rows
 
+FRAME_BUCKET = 256
 STATE_FORMAT = "depthswarm.Learner"
 STATE_VERSION = 1
 
@@ -59,6 +60,9 @@ class Learner:
         # update does not allocate, and fault in, its largest tensors afresh.
         self._frames_buf: torch.Tensor | None = None
         self._gather_buf: torch.Tensor | None = None
+        # Distinct frames of a minibatch encoded in multiples of this many (1: as many as
+        # there are); see evaluate_rows and BENCHMARKS.md, "Learner resident memory".
+        self.frame_bucket = FRAME_BUCKET
 
     # ------------------------------------------------------------------ weights
 
@@ -268,15 +272,22 @@ class Learner:
         # Each distinct frame of the minibatch is encoded once; its features are shared by
         # every sample whose history holds it (and its gradient accumulates there).
         frames, inverse = torch.unique(index, return_inverse=True)
+        distinct = len(frames)
+        if self.frame_bucket > 1:
+            # padded with copies of the last frame to a multiple of frame_bucket (features
+            # never read, so no gradient): the encoder's activations, the update's largest
+            # blocks, come in a few sizes that glibc reuses instead of fragmenting the heap
+            pad = -distinct % self.frame_bucket
+            frames = torch.cat([frames, frames[-1:].expand(pad)]) if pad else frames
         feats = self.net.encode_frames(_metres(self._gather(d["frames_m"], frames)))[inverse]
         if self.net.memory:
             h = self.net.features(None, d["velocity"][mb], d["goal"][mb], frame_features=feats)
             logp, ent, value = self.net.evaluate_heads(self.replay_memory(h, d, mb),
                                                        d["action"][mb])
-            return logp, ent, value, len(frames) / len(mb)
+            return logp, ent, value, distinct / len(mb)
         logp, ent, value = self.net.evaluate_actions(
             None, d["velocity"][mb], d["goal"][mb], d["action"][mb], frame_features=feats)
-        return logp, ent, value, len(frames) / len(mb)
+        return logp, ent, value, distinct / len(mb)
 
     def _minibatch_step(self, d: dict[str, torch.Tensor],
                         mb: torch.Tensor) -> dict[str, float] | str:

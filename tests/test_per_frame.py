@@ -106,6 +106,34 @@ def test_rollout_features_equal_the_learners_recomputation(rollout):
     assert starts > 0 and contexts > 0  # resets inside fragments and histories across them
 
 
+def test_the_frame_bucket_pads_the_encoding_and_changes_no_output(rollout):
+    """Distinct frames are encoded in multiples of Learner.frame_bucket (copies of the last
+    one, whose features are never read): outputs and the frames-per-sample count are those
+    of the unpadded encoding, and the padding gets no gradient."""
+    batch, _, weights, _ = rollout[0]
+    s = flatten([batch], 0.99, 0.95)
+    rows = torch.arange(s.n)
+    out = {}
+    for bucket in (1, 256):
+        learner = Learner(envsim.CameraConfig().spec, per_frame_ppo(), seed=0)
+        load_numpy_state_dict(learner.net, weights)
+        learner.frame_bucket = bucket
+        d = learner._to_device(s)
+        encoded: list[int] = []
+        hook = learner.net.conv.register_forward_hook(
+            lambda m, i, o, seen=encoded: seen.append(len(o)))
+        logp, _, value, fps = learner.evaluate_rows(d, rows)
+        hook.remove()
+        (logp.sum() + value.sum()).backward()
+        grad = learner.net.conv[0].weight.grad.clone()
+        out[bucket] = (logp.detach(), value.detach(), fps, encoded[0], grad)
+    distinct = len(np.unique(s.history_index))
+    assert out[1][3] == distinct and out[256][3] == -(-distinct // 256) * 256 > distinct
+    assert out[1][2] == out[256][2] == distinct / s.n
+    for k in (0, 1, 4):  # logp, value and the first layer's gradient
+        torch.testing.assert_close(out[256][k], out[1][k], rtol=1e-5, atol=1e-5)
+
+
 def test_cache_restarts_like_the_env_history():
     net = PolicyNet(envsim.CameraConfig().spec, encoder="per_frame", frame_features=8)
     cache = FrameFeatureCache(net, 3)
