@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from actors import PolicyConfig, state_dict_to_numpy
+from actors.memory import release_free_memory
 from learner import ppo
 from learner.config import PPOConfig, policy_options
 from learner.samples import Samples, flatten, minibatch_rows
@@ -168,8 +169,6 @@ class Learner:
         # The update's tensors are free now; glibc keeps them for the next update (all of
         # them, or up to actors.memory.KEEP_FREE resident when that is set: its heap fragments
         # when updates vary in size). No-op unless tune_allocator() ran in this process.
-        from actors.memory import release_free_memory
-
         del data, snapshot, s
         release_free_memory()
         return out
