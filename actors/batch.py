@@ -148,6 +148,39 @@ def needs_bootstrap(slot: np.ndarray, terminated: np.ndarray, truncated: np.ndar
     return ~terminated & (truncated | slot_last_rows(slot))
 
 
+def blank_batch(rows: int, fragment_steps: int, height: int, width: int, history: int,
+                depth_mm: int, memory: int = 0) -> TrajectoryBatch:
+    """A structurally valid batch of ``rows`` rows, every value constant: slots of
+    ``fragment_steps`` rows (the last one shorter), none starting an episode, so each slot
+    has a context and the most distinct frames a real batch of that size can have (what
+    :meth:`learner.learner.Learner.warm_up` trains on)."""
+    if rows < 1 or fragment_steps < 1:
+        raise ValueError(f"rows = {rows}, fragment_steps = {fragment_steps}; allowed: >= 1")
+    n_slots = -(-rows // fragment_steps)
+    slot = (np.arange(rows) // fragment_steps).astype(np.uint16)
+    no = np.zeros(rows, dtype=bool)
+    boot_row = np.flatnonzero(needs_bootstrap(slot, no, no)).astype(np.uint32)
+    c, b = n_slots, len(boot_row)
+
+    def f32(*shape):
+        return np.zeros(shape, dtype=np.float32)
+
+    def mm(*shape):
+        return np.full(shape, depth_mm, dtype=np.uint16)
+
+    return TrajectoryBatch(
+        actor_id=0, policy_version=0, n_agents=n_slots, envs=1, height=height, width=width,
+        history=history, slot=slot, episode_start=no.copy(), depth_mm=mm(rows, height, width),
+        velocity=f32(rows, 2), goal=f32(rows, 2), pose=f32(rows, 3), action=f32(rows, 2),
+        logp=f32(rows), value=f32(rows), reward=f32(rows), terminated=no.copy(),
+        truncated=no.copy(), context_slot=np.arange(c, dtype=np.uint16),
+        context_mm=mm(c, history - 1, height, width), boot_row=boot_row,
+        boot_depth_mm=mm(b, height, width), boot_velocity=f32(b, 2), boot_goal=f32(b, 2),
+        boot_value=f32(b), ep_return=f32(0), ep_length=np.zeros(0, dtype=np.uint32),
+        ep_success=np.zeros(0, dtype=bool), ep_collision=np.zeros(0, dtype=bool),
+        ep_mean_speed=f32(0), memory_in=f32(rows, memory) if memory else None)
+
+
 @dataclass(eq=False)
 class TrajectoryBatch:
     """One fragment of agent-steps (see the module docstring for the layout and wire format).

@@ -48,6 +48,7 @@ class Learner:
         self.cfg = cfg
         self.device = torch.device(device)
         torch.manual_seed(seed)
+        self.depth_spec = depth_spec
         self.net = PolicyConfig(**policy_options(cfg)).build(depth_spec).to(self.device)
         # Adam epsilon 1e-5 in the default preset (37 details, core detail 3).
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
@@ -82,6 +83,31 @@ class Learner:
         return float(self.optimizer.param_groups[0]["lr"])
 
     # ------------------------------------------------------------------ update
+
+    def warm_up(self, rows: int, fragment_steps: int) -> dict[str, Any]:
+        """One update on a blank batch of ``rows`` rows (:func:`actors.batch.blank_batch`),
+        then undone: weights, optimiser, minibatch order, version and counters are as before.
+
+        Run once at the start with the largest update a run can produce
+        (:func:`learner.trainer.max_update_rows`), it takes the heap to its peak before
+        training, so resident memory does not grow when a later stage's updates are larger.
+        Returns the warm-up update's diagnostics."""
+        from actors.batch import blank_batch
+
+        spec = self.depth_spec
+        depth = int(round(spec.max_range_m * 1000.0))
+        batch = blank_batch(rows, fragment_steps, spec.height, spec.width, spec.history,
+                            depth, memory=self.net.memory)
+        saved = copy.deepcopy((self.net.state_dict(), self.optimizer.state_dict()))
+        generator, version, agent_steps = self.generator.get_state(), self.version, \
+            self.agent_steps
+        try:
+            return self.train([batch])
+        finally:
+            self.net.load_state_dict(saved[0])
+            self.optimizer.load_state_dict(saved[1])
+            self.generator.set_state(generator)
+            self.version, self.agent_steps = version, agent_steps
 
     def train(self, batches: list) -> dict[str, Any]:
         """One PPO update on decoded ``TrajectoryBatch``es; bumps :attr:`version`.

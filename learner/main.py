@@ -368,18 +368,20 @@ def main(argv: list[str] | None = None) -> int:
         print(C.dumps(cfg), end="")
         return 0
 
-    from actors.memory import tune_allocator
+    from actors.memory import rss_mb, tune_allocator
 
-    tune_allocator()  # before the first large allocation; DEPTHSWARM_MALLOC=off skips it
+    # before the first large allocation; DEPTHSWARM_MALLOC=off skips it
+    allocator = bool(tune_allocator())
 
     import torch
 
     import envsim
+    from envsim.mix import capacity
     from learner.collect import RayCollector, SerialCollector
     from learner.display import Display
     from learner.learner import Learner
     from learner.rundir import RunDir
-    from learner.trainer import Trainer, worker_seed
+    from learner.trainer import Trainer, max_update_rows, worker_seed
     from learner.validation import Validator
 
     if cfg.run.learner_threads:
@@ -419,6 +421,11 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.run.eval_every:
         validator = Validator(cfg, run.checkpoints,
                               None if r.actors == 0 else actor_env_vars(cfg))
+    if allocator:  # the heap reaches its peak now, not when a later stage's updates grow
+        rows = max_update_rows(cfg, capacity(spec))
+        learner.warm_up(rows, r.fragment_steps)
+        print(f"[memory] heap reserved for the largest update ({rows} rows): "
+              f"{rss_mb():.0f} MiB resident", file=sys.stderr)
     trainer = Trainer(cfg, run, learner, collector, arena, display, curriculum=curriculum,
                       validator=validator)
     # SIGTERM (a scheduler, `kill`) and Ctrl-C stop cleanly at the next update boundary.

@@ -502,3 +502,12 @@ def resolve_device(device: str) -> str:
 def worker_seed(seed: int, update: int) -> int:
     """Actor seeds differ per resume point, so a resumed run does not replay its episodes."""
     return int(np.random.SeedSequence([seed, update]).generate_state(1)[0] % (2**31))
+
+
+def max_update_rows(cfg: C.TrainConfig, max_robots: int) -> int:
+    """The most rows one update can train on: batches are added until ``update_agent_steps``
+    is reached, so it overshoots by one batch (async) or one round of every actor's batch
+    (sync), each at most ``fragment_steps x envs_per_actor x max_robots`` rows."""
+    r = cfg.rollout
+    batch = r.fragment_steps * r.envs_per_actor * max_robots
+    return cfg.ppo.update_agent_steps - 1 + batch * (max(r.actors, 1) if r.sync else 1)

@@ -19,6 +19,7 @@ from actors import (
     TrajectoryBatch,
     load_numpy_state_dict,
 )
+from actors.batch import blank_batch
 from evaluation.core import load_policy
 from evaluation.evaluate import evaluate
 from learner import config as C
@@ -179,6 +180,66 @@ def test_per_frame_update_learns_from_real_batches(rollout):
     changed = [k for k, v in learner.net.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("conv.") for k in changed)  # gradients reach the frame encoder
     assert any(k.startswith("conv_fc.") for k in changed)
+
+
+@pytest.mark.parametrize("memory", [0, 8])
+def test_warm_up_changes_no_later_update(rollout, memory):
+    """Learner.warm_up trains on a blank batch and undoes it: the next updates' losses and
+    weights are bit-identical to a learner that never warmed up, and the blank batch
+    survives the wire."""
+    batches = [b for b, *_ in rollout]
+    if memory:
+        for b in batches:
+            b.memory_in = np.zeros((b.n_rows, memory), dtype=np.float32)
+    results = []
+    for warm in (False, True):
+        learner = Learner(envsim.CameraConfig().spec, per_frame_ppo(epochs=2, memory=memory),
+                          seed=0)
+        if warm:
+            m = learner.warm_up(300, 7)
+            assert m["learner/samples"] == 300 and learner.version == 0
+            assert learner.agent_steps == 0 and not learner.optimizer.state
+        results.append([learner.train(batches[:2]), learner.train(batches[2:])])
+        results[-1].append(learner.net.state_dict())
+    for cold, warm in zip(results[0][:2], results[1][:2], strict=True):
+        assert {k: v for k, v in cold.items() if k.startswith("losses/")} == \
+            {k: v for k, v in warm.items() if k.startswith("losses/")}
+    for k, v in results[0][2].items():
+        assert torch.equal(v, results[1][2][k]), k
+    spec = envsim.CameraConfig().spec
+    blank = blank_batch(20, 7, spec.height, spec.width, spec.history, 5000, memory=memory)
+    again = TrajectoryBatch.from_bytes(blank.to_bytes())
+    assert again.n_rows == 20 and len(again.context_slot) == 3 and not again.episode_start.any()
+
+
+def test_no_update_is_larger_than_the_bound(tmp_path):
+    """max_update_rows bounds every update of a real run (batches of 2 envs x 4 robots x
+    9 steps = 72 rows against 100 agent-steps per update), and the run warms its heap up to
+    that bound before the first update."""
+    import json
+    import subprocess
+    import sys
+
+    from learner.trainer import max_update_rows
+
+    flags = {"rollout.actors": 0, "rollout.envs_per_actor": 2, "rollout.fragment_steps": 9,
+             "ppo.update_agent_steps": 100, "ppo.minibatches": 2}
+    nested: dict = {}
+    for k, v in flags.items():
+        section, key = k.split(".")
+        nested.setdefault(section, {})[key] = v
+    bound = max_update_rows(C.resolve("default", overrides=nested), 4)
+    assert bound == 99 + 72
+    run = tmp_path / "run"
+    out = subprocess.run(
+        [sys.executable, "-m", "learner.main", "--quiet", "--no-release", "--run-dir", str(run),
+         "--total-steps", "500", "--set", 'env.scenario="square"', "--set", "run.eval_every=0",
+         *[a for k, v in flags.items() for a in ("--set", f"{k}={v}")]],
+        check=True, cwd=ROOT, timeout=600, capture_output=True, text=True)
+    assert f"heap reserved for the largest update ({bound} rows)" in out.stderr
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) >= 3 and all(r["learner/samples"] <= bound for r in rows)
+    assert max(r["learner/samples"] for r in rows) > 100  # the overshoot is real
 
 
 def test_default_preset_is_per_frame_and_the_paper_stays_stacked():
