@@ -572,11 +572,20 @@ def memory() -> TrainConfig:
     return replace(cfg, preset="memory", ppo=replace(cfg.ppo, memory=128))
 
 
-PRESETS = {"default": default, "paper": paper, "memory": memory}
+def waypoint() -> TrainConfig:
+    """The default preset fed the next waypoint instead of the goal (``env.goal_input =
+    "waypoint"``: the first point of the shortest path round the static walls and obstacles
+    more than a look-ahead away), for robots whose global planner has a map; the progress
+    reward already follows that route. ORCA's baseline gets the same waypoints."""
+    cfg = default()
+    return replace(cfg, preset="waypoint", env=replace(cfg.env, goal_input="waypoint"))
+
+
+PRESETS = {"default": default, "paper": paper, "memory": memory, "waypoint": waypoint}
 
 
 def preset(name: str) -> TrainConfig:
-    """The named preset (``paper``, ``default`` or ``memory``)."""
+    """The named preset (``paper``, ``default``, ``memory`` or ``waypoint``)."""
     if name not in PRESETS:
         raise ConfigError(f"preset = {name!r} is invalid; allowed: {' | '.join(PRESETS)}")
     return PRESETS[name]()

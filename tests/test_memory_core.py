@@ -333,6 +333,17 @@ def test_config_errors_name_the_keys(overrides, words):
         assert w in str(info.value), (w, str(info.value))
 
 
+def test_the_waypoint_preset_is_the_default_fed_waypoints():
+    way, default = C.preset("waypoint"), C.preset("default")
+    assert way.env.goal_input == "waypoint" and default.env.goal_input == "goal"
+    assert C.to_dict(way)["env"] == {**C.to_dict(default)["env"], "goal_input": "waypoint"}
+    assert {s: C.to_dict(way)[s] for s in ("ppo", "rollout", "run")} == {
+        s: C.to_dict(default)[s] for s in ("ppo", "rollout", "run")}
+    assert C.loads(C.dumps(way)) == way
+    env_cfg, _ = C.build_env(way.env)
+    assert env_cfg.goal_input == "waypoint"
+
+
 def test_the_memory_preset_is_the_default_with_a_core():
     mem, default = C.preset("memory"), C.preset("default")
     assert mem.ppo.memory == 128 and default.ppo.memory == 0
