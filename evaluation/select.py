@@ -68,8 +68,9 @@ SPEED_MAX_RULE = ("meets the bar on every scene and a mean extra time over the s
 
 
 def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
-    """``best.pt``, the last ``last`` numbered checkpoints and ``latest.pt`` of a run, one
-    file per update (the numbered name where an update has several), oldest first."""
+    """``best.pt``, the kept ``best_<update>.pt`` (``run.keep_best``), the last ``last``
+    numbered checkpoints and ``latest.pt`` of a run, one file per update (the numbered name
+    where an update has several), oldest first."""
     d = Path(run_dir) / "checkpoints"
     if not d.is_dir():
         raise EvaluationError(f"{str(run_dir)!r} has no checkpoints/ directory; is it a run "
@@ -77,13 +78,18 @@ def candidates(run_dir: str | Path, last: int = 3) -> list[Path]:
     if isinstance(last, bool) or not isinstance(last, int) or last < 0:
         raise EvaluationError(f"--last {last!r} is invalid; allowed: an integer >= 0")
     files = ([d / "best.pt"] if (d / "best.pt").is_file() else []) + \
+        [p for _, _, p in ckpt.kept_top(d)] + \
         (ckpt.numbered(d)[-last:] if last else []) + \
         ([d / ckpt.LATEST] if (d / ckpt.LATEST).is_file() else [])
+    def rank(p: Path) -> int:  # the name an update's file goes by: numbered, best_, latest, best
+        return 0 if p.name == "best.pt" else 1 if p.name == ckpt.LATEST else \
+            2 if p.name.startswith(ckpt.TOP_PREFIX) else 3
+
     by_update: dict[int, Path] = {}
     for p in files:
         state = ckpt.load_checkpoint(p)  # CheckpointError names a corrupt file
         u = int(state["update"])
-        if u not in by_update or by_update[u].name in ("best.pt", ckpt.LATEST):
+        if u not in by_update or rank(p) > rank(by_update[u]):
             by_update[u] = p
     if not by_update:
         raise EvaluationError(f"{str(d)!r} holds no checkpoint to select from")

@@ -181,3 +181,45 @@ def load_path(path: str | Path) -> tuple[dict[str, Any], Path]:
         state, path, _ = load_latest(d)
         return state, path
     return load_checkpoint(path), path
+
+TOP_PREFIX = "best_"  # best_<update>.pt: one of the run.keep_best best validated snapshots
+
+
+def top_name(update: int) -> str:
+    return f"{TOP_PREFIX}{update:06d}.pt"
+
+
+def kept_top(ckpt_dir: str | Path) -> list[tuple[float, int, Path]]:
+    """``(eval/score, update, path)`` of the kept ``best_<update>.pt`` snapshots, the best
+    first (the newer first on a tie); an unreadable one ranks last (and is pruned first)."""
+    out = []
+    for p in Path(ckpt_dir).glob(f"{TOP_PREFIX}[0-9]*.pt"):
+        try:
+            update = int(p.stem[len(TOP_PREFIX):])
+        except ValueError:
+            continue
+        try:
+            saved = torch.load(p, map_location="cpu", weights_only=True)
+            score = float(saved["validation"]["eval/score"])
+        except Exception:
+            score = float("-inf")
+        out.append((score, update, p))
+    return sorted(out, key=lambda t: (t[0], t[1]), reverse=True)
+
+
+def keep_top(ckpt_dir: str | Path, state: dict[str, Any], keep: int) -> Path | None:
+    """Write ``state`` (a validated snapshot) as ``best_<update>.pt`` when its score ranks
+    among the ``keep`` best kept, and delete those that fall out; its path, or None when it
+    did not rank."""
+    score, update = float(state["validation"]["eval/score"]), int(state["update"])
+    kept = [t for t in kept_top(ckpt_dir) if t[1] != update]
+    ranked = sorted([*kept, (score, update, None)], key=lambda t: (t[0], t[1]), reverse=True)
+    path = None
+    if any(t[2] is None for t in ranked[:keep]):
+        path = Path(ckpt_dir) / top_name(update)
+        atomic_save(state, path)
+    for _, _, p in ranked[keep:]:
+        if p is not None:
+            p.unlink(missing_ok=True)
+    return path
+

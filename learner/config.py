@@ -364,6 +364,9 @@ class RunConfig:
                                lo=1, hi=10**7)
     keep_checkpoints: int = _f(5, "numbered checkpoints kept; 0 = keep all", "int",
                                lo=0, hi=10**7)
+    keep_best: int = _f(0, "validated snapshots kept besides best.pt: the K best by eval/score "
+                        "(checkpoints/best_<update>.pt, the newer first on a tie), all of them "
+                        "release candidates; 0 = best.pt alone", "int", lo=0, hi=1000)
     address: str | None = _f(None, "the Ray cluster to join: 'auto' = the one running on this "
                              "machine (RAY_ADDRESS, else the latest `ray start`), HOST:PORT = "
                              "that head's GCS; 'none' (the default) = a private local Ray, "
@@ -559,7 +562,7 @@ def default() -> TrainConfig:
                        reward=dict(progress_weight=2.5, rotation_weight=0.1,
                                    rotation_threshold=0.7, progress_distance="route"),
                        camera={**DEFAULT_CAMERA, **DEFAULT_SENSOR}),
-        run=RunConfig(total_steps=7_300_000, eval_every=40, eval_episodes=4),
+        run=RunConfig(total_steps=7_300_000, eval_every=40, eval_episodes=4, keep_best=4),
     )
 
 

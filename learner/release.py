@@ -11,9 +11,11 @@ run directory, finished or stopped. In the run directory it writes:
 
 The procedure:
 
-1. **candidates**: ``best.pt`` (the periodic validation's best), the last ``--last`` numbered
-   checkpoints and ``latest.pt`` (one file per update), and the weight average (SWA) of the
-   numbered checkpoints kept from the run's last curriculum stage, when there are two or more;
+1. **candidates**: ``best.pt`` (the periodic validation's best) and the other best validated
+   snapshots the run kept (``run.keep_best``, ``best_<update>.pt``), the last ``--last``
+   numbered checkpoints and ``latest.pt`` (one file per update), and the weight average (SWA)
+   of the numbered checkpoints kept from the run's last curriculum stage, when there are two
+   or more;
 2. **pick** on the suite's *validation* split (:func:`evaluation.select.select`, ``--rule bar``
    with a speed target): the candidates that meet the bar on every scene and whose mean extra
    time over the suite's circles is within ORCA's on the same seeds plus :data:`SPEED_MARGIN_S`
@@ -204,7 +206,7 @@ class LineProgress:
 
 
 def release(run_dir: str | Path, *, suite: str | None = None, select_episodes: int | None = -1,
-            test_episodes: int | None = None, last: int = 3, jobs: int = 2, envs: int = 8,
+            test_episodes: int | None = None, last: int = 1, jobs: int = 2, envs: int = 8,
             swa: bool = True, quiet: bool = False) -> dict[str, Any]:
     """Make the release of ``run_dir`` (module docstring); returns ``report.json``'s content.
     ``suite`` and ``select_episodes`` (-1) default to the run's ``run.release_suite`` and
@@ -390,8 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--test-episodes", type=int, default=0,
                    help="episodes per scene on the test split (default 0 = each scene's own, "
                         "50 in standard)")
-    p.add_argument("--last", type=int, default=3,
-                   help="numbered checkpoints from the end of the run (default 3)")
+    p.add_argument("--last", type=int, default=1,
+                   help="numbered checkpoints from the end of the run (default 1)")
     p.add_argument("--no-swa", action="store_true",
                    help="no weight-average candidate of the last stage")
     p.add_argument("--jobs", type=int, default=2, help="processes that score (default 2)")

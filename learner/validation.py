@@ -154,6 +154,9 @@ class Validator:
             ckpt.atomic_save({**state, "validation": res}, self.ckpt_dir / BEST)
             res["eval/best"] = 1.0
         res["eval/best_score"] = self.best_score
+        keep = getattr(self.cfg.run, "keep_best", 0)
+        if keep:
+            ckpt.keep_top(self.ckpt_dir, {**state, "validation": res}, keep)
         return res
 
     def state_dict(self) -> dict[str, float]:
@@ -180,3 +183,4 @@ class Validator:
             return float(saved["validation"]["eval/score"])
         except Exception:  # unreadable: a new best replaces it, nothing valid is lost
             return None
+

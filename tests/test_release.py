@@ -40,7 +40,7 @@ def run(tmp_path, tiny_args):
 
 
 def test_release_writes_its_files_and_picks_by_the_rule(run, cache):
-    assert R.main([str(run), *TINY]) == 0
+    assert R.main([str(run), *TINY, "--last", "3"]) == 0
     for name in R.FILES:
         assert (run / name).is_file(), name
     rep = json.loads((run / "report.json").read_text())
@@ -69,7 +69,7 @@ def test_release_writes_its_files_and_picks_by_the_rule(run, cache):
     assert "computed now" in rep["references"]["test"]
     fp = fingerprint("tiny")
     assert (cache / "reference" / R.reference_name("tiny", "test", None, fp)).is_file()
-    assert R.main([str(run), *TINY, "--no-swa"]) == 0
+    assert R.main([str(run), *TINY, "--last", "3", "--no-swa"]) == 0
     again = json.loads((run / "report.json").read_text())
     assert "computed now" not in again["references"]["test"]
     assert again["orca_test"]["overall"] == rep["orca_test"]["overall"]

@@ -42,6 +42,29 @@ def test_candidates_are_best_the_last_numbered_and_latest_one_per_update(run):
         candidates(run, last=-1)
 
 
+def test_the_best_validated_snapshots_are_kept_and_are_candidates(run, tmp_path):
+    """run.keep_best: the K best validated snapshots stay as best_<update>.pt (the newer
+    first on a tie, a lower score pruned as soon as K better ones exist) and are candidates
+    beside best.pt, the last numbered checkpoints and latest.pt."""
+    from learner import checkpoint as ckpt
+
+    d = tmp_path / "run"
+    shutil.copytree(run, d)
+    ck = d / "checkpoints"
+    base = ckpt.load_checkpoint(ck / "ckpt_000001.pt")
+    for update, score in [(10, 0.5), (20, 0.9), (30, 0.7), (40, 0.9), (50, 0.6)]:
+        state = {**base, "update": update, "validation": {"eval/score": score}}
+        wrote = ckpt.keep_top(ck, state, keep=2)
+        assert (wrote is not None) == (update != 50)  # 30 ranks second until 40 comes
+    assert [(s, u) for s, u, _ in ckpt.kept_top(ck)] == [(0.9, 40), (0.9, 20)]
+    assert sorted(p.name for p in ck.glob("best_*.pt")) == ["best_000020.pt", "best_000040.pt"]
+    (ck / "best_000060.pt").write_bytes(b"not a checkpoint")  # unreadable: ranked last, pruned
+    ckpt.keep_top(ck, {**base, "update": 70, "validation": {"eval/score": 0.1}}, keep=2)
+    assert not (ck / "best_000060.pt").exists() and not (ck / "best_000070.pt").exists()
+    assert [p.name for p in candidates(d, last=1)] == \
+        ["best.pt", "ckpt_000003.pt", "best_000020.pt", "best_000040.pt"]
+
+
 def fake(update, success, core, collision):
     return {"checkpoint_update": update,
             "overall": {"success_rate": success, "collision_rate": collision},
@@ -241,3 +264,24 @@ def test_a_run_still_training_is_named_before_its_last_updates_are_missed(run, t
         p.unlink()
     (live / "checkpoints" / "latest.pt").write_bytes(b"torn")
     assert still_running(live) is None  # nothing readable to compare with
+
+
+def test_a_run_with_keep_best_keeps_its_best_validations(tiny_args, tmp_path):
+    """A real run validating every update keeps its 2 best validations as best_<update>.pt
+    (ranked by the score its metrics logged) and they are release candidates."""
+    from learner import checkpoint as ckpt
+
+    d = tmp_path / "run"
+    args = list(tiny_args)
+    at = args.index("run.eval_every=0")
+    del args[at - 1:at + 1]
+    args += ["--set", "run.eval_every=1", "--set", "run.eval_suite=tiny",
+             "--set", "run.eval_episodes=1", "--set", "run.keep_best=2"]
+    assert train([*args, "--run-dir", str(d), "--total-steps", "64"]) == 0
+    rows = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+    scores = {int(r["eval/update"]): r["eval/score"] for r in rows if "eval/score" in r}
+    assert len(scores) == 4
+    kept = ckpt.kept_top(d / "checkpoints")
+    want = sorted(scores.items(), key=lambda t: (t[1], t[0]), reverse=True)[:2]
+    assert [(u, s) for s, u, _ in kept] == want
+    assert {p.name for _, _, p in kept} <= {p.name for p in candidates(d, last=0)}
