@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import math
 import os
 import platform
@@ -170,23 +171,28 @@ def release_free_memory(keep: int | None = None) -> float:
 
 
 class ProcessCounters:
-    """This process's CPU seconds (user, system), page faults and own resident memory, as the
-    change since the previous :meth:`delta` (the run's per-update ``proc/*`` metrics)."""
+    """This process's CPU seconds (user, system), page faults, Python's full garbage
+    collections and the objects they freed, as the change since the previous :meth:`delta`,
+    and its own resident memory (the run's per-update ``proc/*`` metrics)."""
 
     def __init__(self) -> None:
         self._last = self._read()
 
     @staticmethod
-    def _read() -> tuple[float, float, int, int]:
+    def _read() -> tuple[float, float, int, int, int, int]:
         r = resource.getrusage(resource.RUSAGE_SELF)
-        return r.ru_utime, r.ru_stime, r.ru_minflt, r.ru_majflt
+        full = gc.get_stats()[-1]  # the oldest generation: a full collection
+        return (r.ru_utime, r.ru_stime, r.ru_minflt, r.ru_majflt, full["collections"],
+                full["collected"])
 
     def delta(self) -> dict[str, float]:
         now = self._read()
-        user, sys_, minflt, majflt = (a - b for a, b in zip(now, self._last, strict=True))
+        user, sys_, minflt, majflt, gcs, freed = (
+            a - b for a, b in zip(now, self._last, strict=True))
         self._last = now
         return {"proc/cpu_user_s": user, "proc/cpu_sys_s": sys_,
-                "proc/page_faults": float(minflt + majflt), "proc/rss_mb": rss_mb()}
+                "proc/page_faults": float(minflt + majflt), "proc/rss_mb": rss_mb(),
+                "proc/gc_full": float(gcs), "proc/gc_full_freed": float(freed)}
 
 
 def rss_mb() -> float:

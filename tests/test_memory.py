@@ -273,9 +273,24 @@ def test_process_counters_see_page_faults():
         for i in range(0, len(m), mmap.PAGESIZE):
             m[i] = 1
     d = c.delta()
-    assert set(d) == {"proc/cpu_user_s", "proc/cpu_sys_s", "proc/page_faults", "proc/rss_mb"}
+    assert set(d) == {"proc/cpu_user_s", "proc/cpu_sys_s", "proc/page_faults", "proc/rss_mb",
+                      "proc/gc_full", "proc/gc_full_freed"}
     assert d["proc/page_faults"] > 0 and d["proc/rss_mb"] > 0
     assert c.delta()["proc/page_faults"] < d["proc/page_faults"]
+
+
+def test_process_counters_count_full_collections():
+    import gc
+
+    c = memory.ProcessCounters()
+    for _ in range(3):
+        a: list = []
+        a.append(a)  # a cycle only a collection frees
+        del a
+        gc.collect()
+    d = c.delta()
+    assert d["proc/gc_full"] == 3 and d["proc/gc_full_freed"] >= 3
+    assert c.delta()["proc/gc_full"] == 0
 
 
 def test_a_users_malloc_value_is_read_and_checked():
