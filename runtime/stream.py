@@ -312,17 +312,22 @@ class StreamController:
 
     def on_goal(self, x: float, y: float) -> None:
         """A goal position in the odometry frame (a new one starts the policy's recurrent
-        state afresh, as an episode does in training)."""
+        state afresh, as an episode does in training; one within the goal radius of the last
+        is the same goal republished)."""
         with self._input("goal", "bad_goal"):
             _finite("goal", (("x", x), ("y", y)))
         goal = (float(x), float(y))
-        if goal != self._goal:
-            self._new_goal()
+        self._goal_moved(self._goal, goal)
         self._goal = goal
         self.accepted("goal")
 
-    def _new_goal(self) -> None:
-        if self.policy is not None:
+    def _goal_moved(self, old, new) -> None:
+        """Reset the recurrent state when the goal moved beyond the contract's goal radius
+        (a planner republishing the same goal with rounding or TF jitter keeps it)."""
+        if self.policy is None:
+            return
+        if old is None or math.hypot(new[0] - old[0], new[1] - old[1]) > \
+                self.policy.contract.goal_radius_m:
             self.policy.reset_memory()
 
     def on_path(self, points) -> None:
@@ -342,8 +347,10 @@ class StreamController:
                                  f"{pts.shape}")
             if not np.isfinite(pts).all():
                 raise ValueError("path has a non-finite point; every point must be finite")
-        if self._path is None or not np.array_equal(self._path[-1], pts[-1]):
-            self._new_goal()  # the path's last point is the goal
+        # the path's last point is the goal: new when it moved from the last path's, or from
+        # the goal given with on_goal before the first path
+        self._goal_moved(self._goal if self._path is None else tuple(self._path[-1]),
+                         tuple(pts[-1]))
         self._path, self._segment = pts, 0
         self.accepted("path")
 

@@ -483,6 +483,10 @@ def test_stream_controller_starts_the_state_afresh_at_a_new_goal(memory_onnx):
     assert ctl.policy.memory.any()
     ctl.on_goal(3.0, 1.0)  # the same goal again (republished): the state goes on
     assert ctl.policy.memory.any()
+    ctl.on_goal(3.0 + 1e-4, 1.0 - 1e-4)  # ... also with a planner's rounding in it
+    assert ctl.policy.memory.any()
+    ctl.on_path([(0.0, 0.0), (3.0, 1.0 + 1e-4)])  # a path to the same goal
+    assert ctl.policy.memory.any()
     ctl.on_goal(-2.0, 1.0)
     assert not ctl.policy.memory.any()
     ctl.on_depth(np.full((40, 48), 2500, np.uint16), 0.3)
