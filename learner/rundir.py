@@ -91,10 +91,7 @@ class RunDir:
         with self.metrics.open("a") as f:
             f.write(json.dumps(clean, allow_nan=False) + "\n")
         if self._tb_writer is not None:
-            step = int(row["update"])
-            for k, v in clean.items():
-                if k != "update" and isinstance(v, int | float) and not isinstance(v, bool):
-                    self._tb_writer.add_scalar(k if "/" in k else f"charts/{k}", v, step)
+            self._tb_writer._get_file_writer().add_summary(tb_summary(clean), int(row["update"]))
             self._tb_writer.flush()
 
     def read_metrics(self) -> list[dict[str, Any]]:
@@ -125,3 +122,22 @@ class RunDir:
         if self._tb_writer is not None:
             self._tb_writer.close()
             self._tb_writer = None
+
+
+def tb_summary(row: Mapping[str, Any]) -> Any:
+    """One TensorBoard ``Summary`` with every number of a metrics row (tag ``charts/<key>``
+    for a key without a ``/``), as ``SummaryWriter.add_scalar`` would write each.
+
+    One message per update, its values added in place rather than made apart: protobuf's
+    upb backend calls glibc's ``malloc_trim(0)`` every 10,000 arena blocks it frees (every
+    message made alone has an arena), which gave the learner's free heap back every ~61
+    updates of ~160 numbers each, and the next update faulted it in again."""
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
+    summary = Summary()
+    for k, v in row.items():
+        if k != "update" and isinstance(v, int | float) and not isinstance(v, bool):
+            value = summary.value.add()  # in the summary's own arena, not one of its own
+            value.tag, value.simple_value = (k if "/" in k else f"charts/{k}"), float(v)
+    return summary
+

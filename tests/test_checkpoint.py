@@ -171,3 +171,31 @@ def test_cli_resume_continues_counters_in_process(tmp_path, capsys):
     assert C.load(run_dir / "config.toml").run.total_steps == 64
     assert json.loads((run_dir / "actors.json").read_text())["mode"] == "serial"
     assert math.isfinite(rows[-1]["losses/approx_kl"])
+
+
+def test_tensorboard_gets_every_number_of_a_row_in_one_summary(tmp_path):
+    """Each metrics row goes to TensorBoard as one Summary (one protobuf message an update,
+    not one a number: protobuf's upb backend trims glibc's heap every 10,000 frees), with the
+    tags and values SummaryWriter.add_scalar would give."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from learner import config as C
+    from learner.rundir import REQUIRED_METRICS, RunDir, tb_summary
+
+    run = RunDir(tmp_path / "run")
+    run.create(C.default())
+    run.open_tensorboard()
+    rows = [{**{k: 0.0 for k in REQUIRED_METRICS}, "update": u, "success_rate": 0.25 * u,
+             "losses/policy_loss": -u, "eval_note": "text", "stopped": True} for u in (1, 2)]
+    for row in rows:
+        run.log(row)
+    run.close()
+    assert len(tb_summary(rows[0]).value) == len(REQUIRED_METRICS)  # no update, str or bool
+    acc = EventAccumulator(str(run.tb))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"charts/success_rate", "losses/policy_loss", "charts/wall_s"} <= tags
+    assert "charts/update" not in tags and "charts/stopped" not in tags
+    got = [(e.step, e.value) for e in acc.Scalars("charts/success_rate")]
+    assert got == [(1, 0.25), (2, 0.5)]
+    assert [(e.step, e.value) for e in acc.Scalars("losses/policy_loss")] == [(1, -1.0), (2, -2.0)]

@@ -298,3 +298,40 @@ def test_a_users_malloc_value_is_read_and_checked():
     assert memory._mallopt_value("MALLOC_TOP_PAD_", str(8 * memory.GiB)) == 2**31 - 1
     with pytest.raises(ValueError, match=r"MALLOC_TOP_PAD_='lots' is invalid; allowed: a number"):
         memory._mallopt_value("MALLOC_TOP_PAD_", "lots")
+
+
+TB_LOG = """
+import ctypes, json, sys, tempfile
+from pathlib import Path
+from actors.memory import rss_mb, tune_allocator
+tune_allocator()
+from learner import config as C
+from learner.rundir import REQUIRED_METRICS, RunDir
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+run = RunDir(Path(tempfile.mkdtemp()) / "run")
+run.create(C.default())
+run.open_tensorboard()
+row = {**{k: 0.0 for k in REQUIRED_METRICS}, **{f"losses/x{i}": float(i) for i in range(150)}}
+run.log({**row, "update": 0})  # imports and first allocations before the measurement
+ps = [libc.malloc(16 << 20) for _ in range(16)]  # 256 MiB touched, then free but resident
+for p in ps:
+    ctypes.memset(p, 1, 16 << 20)
+for p in ps:
+    libc.free(p)
+before = rss_mb()
+for u in range(1, 101):
+    run.log({**row, "update": u})
+run.close()
+print(json.dumps({"before": before, "after": rss_mb()}))
+"""
+
+
+@glibc
+def test_tensorboard_logging_leaves_the_free_heap_resident():
+    """100 metrics rows of ~160 numbers (what 100 updates log): protobuf frees few enough
+    messages that its malloc_trim(0), every 10,000 frees, never runs, so the 256 MiB of free
+    heap the updates keep stays resident."""
+    out = json.loads(run_child(TB_LOG, {}))
+    assert out["after"] > out["before"] - 64, out
