@@ -41,30 +41,11 @@ ON, OFF = "glibc", "off"
 # mallopt parameter numbers (glibc's malloc.h)
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
 GiB, MiB = 1 << 30, 1 << 20
-NEVER = -1  # M_TRIM_THRESHOLD: the heap's free top is never given back (mallopt(3))
-SIZE_MAX = ctypes.c_size_t(-1).value  # NEVER as the environment variable spells it
 SETTINGS = {  # mallopt parameter: (its environment variable, value)
     _M_MMAP_THRESHOLD: ("MALLOC_MMAP_THRESHOLD_", 1 * GiB),  # blocks below it come from the heap
-    # Any finite threshold is met now and then: between updates the learner has little in
-    # use, and when no live block pins the heap's top its free top (over 1 GiB after the
-    # largest update) is trimmed, refaulted and refragmented by the next updates.
-    _M_TRIM_THRESHOLD: ("MALLOC_TRIM_THRESHOLD_", NEVER),
+    _M_TRIM_THRESHOLD: ("MALLOC_TRIM_THRESHOLD_", 1 * GiB),  # free top kept up to this much
     _M_TOP_PAD: ("MALLOC_TOP_PAD_", 256 * MiB),  # each heap extension asks for this much more
 }
-
-
-def _env_value(value: int) -> str:
-    return str(SIZE_MAX if value == NEVER else value)
-
-
-def _mallopt_value(name: str, text: str) -> int:
-    """A variable's value as mallopt's C ``int``: SIZE_MAX (never) is -1, and larger values
-    than an int holds are capped at its maximum (2 GiB - 1)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise ValueError(f"{name}={text!r} is invalid; allowed: a number of bytes") from None
-    return NEVER if value == SIZE_MAX else min(value, 2**31 - 1)
 
 
 def enabled(environ: os._Environ | dict | None = None) -> bool:
@@ -88,7 +69,7 @@ def allocator_env(environ: os._Environ | dict | None = None) -> dict[str, str]:
     env = os.environ if environ is None else environ
     if not enabled(env):
         return {}
-    return {name: env.get(name, _env_value(value)) for name, value in SETTINGS.values()}
+    return {name: env.get(name, str(value)) for name, value in SETTINGS.values()}
 
 
 _tuned = False  # tune_allocator() has applied the settings to this process
@@ -108,7 +89,7 @@ def tune_allocator() -> dict[str, str]:
         return {}
     libc = _libc()
     for param, (name, _) in SETTINGS.items():
-        if libc.mallopt(param, _mallopt_value(name, wanted[name])) != 1:
+        if libc.mallopt(param, int(wanted[name])) != 1:
             raise OSError(f"mallopt({name.strip('_')}={wanted[name]}) was refused by glibc; "
                           f"set {SWITCH}={OFF} to run without it")
     os.environ.update(wanted)

@@ -18,10 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 glibc = pytest.mark.skipif(not memory.enabled({}), reason="glibc malloc only")
 
 
-def refaults(mib: int = 64, blocks: int = 1) -> int:
-    """Page faults of allocating, filling and freeing ``blocks`` blocks of ``mib`` MiB a second
-    time: ~0 when freed memory stays in the process, ``blocks * mib * 256`` when glibc gives
-    it back and maps it again."""
+def refaults(mib: int = 64) -> int:
+    """Page faults of allocating, filling and freeing ``mib`` MiB a second time: ~0 when freed
+    memory stays in the process, ``mib * 256`` when glibc gives it back and maps it again."""
     import ctypes
     import resource
 
@@ -31,12 +30,10 @@ def refaults(mib: int = 64, blocks: int = 1) -> int:
     libc.free.argtypes = [ctypes.c_void_p]
 
     def fill_and_free() -> None:
-        ps = [libc.malloc(mib << 20) for _ in range(blocks)]
-        assert all(ps), "malloc failed"
-        for p in ps:
-            ctypes.memset(p, 1, mib << 20)
-        for p in ps:
-            libc.free(p)
+        p = libc.malloc(mib << 20)
+        assert p, "malloc failed"
+        ctypes.memset(p, 1, mib << 20)
+        libc.free(p)
 
     fill_and_free()
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -68,8 +65,8 @@ def test_switch_values():
 @glibc
 def test_allocator_env_keeps_the_users_values():
     env = memory.allocator_env({"MALLOC_TOP_PAD_": "1048576"})
-    assert env == {"MALLOC_MMAP_THRESHOLD_": str(1 << 30),
-                   "MALLOC_TRIM_THRESHOLD_": str(2**64 - 1), "MALLOC_TOP_PAD_": "1048576"}
+    assert env == {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
+                   "MALLOC_TOP_PAD_": "1048576"}
     assert memory.allocator_env({memory.SWITCH: "off"}) == {}
 
 
@@ -96,19 +93,6 @@ def test_settings_keep_freed_memory_in_the_process():
     assert int(run_child(code, off)) > 10_000  # 16384 pages of 4 KiB
     assert int(run_child(code, {"TUNE": "1"})) < 1_000
     assert int(run_child(code, memory.allocator_env())) < 1_000  # what a child inherits
-
-
-@glibc
-def test_the_heap_top_is_never_trimmed():
-    """1.25 GiB of heap blocks freed together leave a free top above any finite threshold
-    glibc could be given: it stays resident (the learner's heap between updates)."""
-    code = ("from tests.test_memory import refaults; from actors.memory import tune_allocator; "
-            "import os; tune_allocator() if os.environ.get('TUNE') else None; "
-            "print(refaults(64, 20))")
-    assert int(run_child(code, {"TUNE": "1"})) < 1_000
-    assert int(run_child(code, memory.allocator_env())) < 1_000
-    one_gib = {**memory.allocator_env(), "MALLOC_TRIM_THRESHOLD_": str(memory.GiB)}
-    assert int(run_child(code, one_gib)) > 200_000  # trimmed to the 256 MiB pad: 1 GiB again
 
 
 @glibc
@@ -291,13 +275,6 @@ def test_process_counters_count_full_collections():
     d = c.delta()
     assert d["proc/gc_full"] == 3 and d["proc/gc_full_freed"] >= 3
     assert c.delta()["proc/gc_full"] == 0
-
-
-def test_a_users_malloc_value_is_read_and_checked():
-    assert memory._mallopt_value("MALLOC_TRIM_THRESHOLD_", str(memory.SIZE_MAX)) == -1
-    assert memory._mallopt_value("MALLOC_TOP_PAD_", str(8 * memory.GiB)) == 2**31 - 1
-    with pytest.raises(ValueError, match=r"MALLOC_TOP_PAD_='lots' is invalid; allowed: a number"):
-        memory._mallopt_value("MALLOC_TOP_PAD_", "lots")
 
 
 TB_LOG = """
