@@ -182,6 +182,17 @@ def load_path(path: str | Path) -> tuple[dict[str, Any], Path]:
         return state, path
     return load_checkpoint(path), path
 
+
+def validated_score(path: str | Path) -> float | None:
+    """``eval/score`` of a validated snapshot (``best.pt``, ``best_<update>.pt``); None when
+    the file is missing, unreadable or carries no validation."""
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+        return float(saved["validation"]["eval/score"])
+    except Exception:
+        return None
+
+
 TOP_PREFIX = "best_"  # best_<update>.pt: one of the run.keep_best best validated snapshots
 
 
@@ -198,12 +209,8 @@ def kept_top(ckpt_dir: str | Path) -> list[tuple[float, int, Path]]:
             update = int(p.stem[len(TOP_PREFIX):])
         except ValueError:
             continue
-        try:
-            saved = torch.load(p, map_location="cpu", weights_only=True)
-            score = float(saved["validation"]["eval/score"])
-        except Exception:
-            score = float("-inf")
-        out.append((score, update, p))
+        score = validated_score(p)
+        out.append((float("-inf") if score is None else score, update, p))
     return sorted(out, key=lambda t: (t[0], t[1]), reverse=True)
 
 
@@ -222,4 +229,3 @@ def keep_top(ckpt_dir: str | Path, state: dict[str, Any], keep: int) -> Path | N
         if p is not None:
             p.unlink(missing_ok=True)
     return path
-

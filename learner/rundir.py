@@ -140,4 +140,3 @@ def tb_summary(row: Mapping[str, Any]) -> Any:
             value = summary.value.add()  # in the summary's own arena, not one of its own
             value.tag, value.simple_value = (k if "/" in k else f"charts/{k}"), float(v)
     return summary
-

@@ -154,9 +154,8 @@ class Validator:
             ckpt.atomic_save({**state, "validation": res}, self.ckpt_dir / BEST)
             res["eval/best"] = 1.0
         res["eval/best_score"] = self.best_score
-        keep = getattr(self.cfg.run, "keep_best", 0)
-        if keep:
-            ckpt.keep_top(self.ckpt_dir, {**state, "validation": res}, keep)
+        if self.cfg.run.keep_best:
+            ckpt.keep_top(self.ckpt_dir, {**state, "validation": res}, self.cfg.run.keep_best)
         return res
 
     def state_dict(self) -> dict[str, float]:
@@ -173,14 +172,5 @@ class Validator:
 
     def best_on_disk(self) -> float | None:
         """``eval/score`` of the ``best.pt`` in the checkpoint folder, None without one."""
-        path = self.ckpt_dir / BEST
-        if not path.exists():
-            return None
-        import torch
-
-        try:
-            saved = torch.load(path, map_location="cpu", weights_only=True)
-            return float(saved["validation"]["eval/score"])
-        except Exception:  # unreadable: a new best replaces it, nothing valid is lost
-            return None
-
+        # unreadable: a new best replaces it, nothing valid is lost
+        return ckpt.validated_score(self.ckpt_dir / BEST)
