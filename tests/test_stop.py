@@ -60,6 +60,25 @@ class SignalAt(SerialCollector):
         return super().wait(timeout_s)
 
 
+def until(cond, timeout_s: float, what: str) -> None:
+    """Poll cond every 0.2 s; fail naming what did not happen in timeout_s."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > end:
+            pytest.fail(f"waited {timeout_s:.0f} s for {what}")
+        time.sleep(0.2)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 @pytest.fixture(scope="module")
 def ray_local():
     ray = pytest.importorskip("ray")
@@ -157,14 +176,24 @@ def test_finish_drops_a_validation_still_running_and_says_so(tmp_path, ray_local
 
     trainer, run, col, display = make_trainer(tmp_path, at=0, total_steps=16, update_rows=16)
 
+    started = tmp_path / "never.pid"
+
     @ray.remote(num_cpus=0)
-    def never() -> dict:
+    def never(path: str) -> dict:
+        import os
         import time
 
+        with open(path + ".tmp", "w") as f:
+            f.write(str(os.getpid()))
+        os.replace(path + ".tmp", path)
         time.sleep(3600)
         return {}
 
-    ref = never.remote()
+    ref = never.remote(str(started))
+    # Cancelling a task Ray has pushed to a worker that has not begun it can be lost
+    # (ray-project/ray#24359); a validation at the end of a run is always already running.
+    until(started.exists, 300, "the validation task to start")
+    pid = int(started.read_text())
     trainer.validator._pending = (ref, 7, trainer.state_dict())
     trainer.finish()
     col.shutdown()
@@ -173,8 +202,9 @@ def test_finish_drops_a_validation_still_running_and_says_so(tmp_path, ray_local
     assert trainer.validator._pending is None and not (run.checkpoints / BEST).exists()
     assert run.read_metrics() == []
     assert [p.name for p in ckpt.numbered(run.checkpoints)] == [ckpt.numbered_name(0)]
+    until(lambda: not _alive(pid), 120, "the cancelled validation's worker to exit")
     with pytest.raises((ray.exceptions.TaskCancelledError, ray.exceptions.WorkerCrashedError)):
-        ray.get(ref, timeout=60)
+        ray.get(ref, timeout=120)
 
 
 @pytest.mark.slow
