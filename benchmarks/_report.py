@@ -3,6 +3,7 @@ keeps every row ever recorded, and its section's table in BENCHMARKS.md shows th
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import csv
 import datetime as _dt
@@ -35,6 +36,16 @@ def commit_worktree(ref: str) -> Iterator[tuple[str, Path]]:
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=root,
                        capture_output=True)
+
+
+def run_dirs_args(doc: str, argv: list[str] | None) -> argparse.Namespace:
+    """The arguments of a benchmark that reads finished runs: run directories, ``--note``
+    (said beside the machine) and ``--no-append``."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=Path, help="run directories")
+    p.add_argument("--note", default="", help="e.g. 'loaded': the machine was not quiet")
+    p.add_argument("--no-append", action="store_true", help="print only")
+    return p.parse_args(argv)
 
 
 def machine() -> str:

@@ -16,7 +16,8 @@ report is the resident memory per update (first, max, last-half median and slope
 within an update) beside the faults and CPU split, one row per variant; ``--variant
 NAME=VAR=VALUE,...`` adds this checkout with other environment variables (``MALLOC_ARENA_MAX``,
 ``DEPTHSWARM_MALLOC_KEEP_MB`` for ``actors.memory.release_free_memory``,
-``LEARNER_FRAME_BUCKET`` for ``Learner.frame_bucket``, ...).
+``LEARNER_FRAME_BUCKET`` for ``Learner.frame_bucket``, ``LEARNER_WARM_UP`` for the rows of
+``Learner.warm_up`` before the first update, ...).
 
     python benchmarks/memory_churn.py [--baseline malloc-off] [--updates 16] [--rounds 2]
     python benchmarks/memory_churn.py --baseline ref --ref HEAD~1 --no-append
@@ -159,6 +160,8 @@ else:
 learner = Learner(env_cfg.camera.spec, cfg.ppo, seed=0)
 if os.environ.get("LEARNER_FRAME_BUCKET"):  # a variant's encoder bucket (1: none)
     learner.frame_bucket = int(os.environ["LEARNER_FRAME_BUCKET"])
+if os.environ.get("LEARNER_WARM_UP"):  # rows of Learner.warm_up before the first update
+    learner.warm_up(int(os.environ["LEARNER_WARM_UP"]), 128)
 learner.train([TrajectoryBatch.from_bytes(pool[0])])
 state = copy.deepcopy(learner.state_dict())
 rows, last = [], None

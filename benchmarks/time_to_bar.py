@@ -13,7 +13,6 @@ validation is a few episodes per scene, so its first pass is an early signal, no
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(Path(__file__).resolve().parent)]
 
-from _report import append_row, machine  # noqa: E402
+from _report import append_row, machine, run_dirs_args  # noqa: E402
 
 
 def first_at_bar(run_dir: Path) -> dict | None:
@@ -68,11 +67,7 @@ def measure(run_dir: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="+", type=Path, help="run directories")
-    p.add_argument("--note", default="", help="e.g. 'loaded': the machine was not quiet")
-    p.add_argument("--no-append", action="store_true", help="print only")
-    a = p.parse_args(argv)
+    a = run_dirs_args(__doc__, argv)
     for run_dir in a.runs:
         m = measure(run_dir)
         b = m["bar"]
