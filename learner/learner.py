@@ -85,19 +85,23 @@ class Learner:
     # ------------------------------------------------------------------ update
 
     def warm_up(self, rows: int, fragment_steps: int) -> dict[str, Any]:
-        """One update on a blank batch of ``rows`` rows (:func:`actors.batch.blank_batch`),
-        then undone: weights, optimiser, minibatch order, version and counters are as before.
+        """One update on a blank batch of ``rows`` rows (:func:`actors.batch.blank_batch`,
+        encoded and decoded as a real one), then undone: weights, optimiser, minibatch order,
+        version and counters are as before.
 
         Run once at the start with the largest update a run can produce
         (:func:`learner.trainer.max_update_rows`), it takes the heap to its peak before
         training, so resident memory does not grow when a later stage's updates are larger.
         Returns the warm-up update's diagnostics."""
-        from actors.batch import blank_batch
+        from actors.batch import TrajectoryBatch, blank_batch
 
         spec = self.depth_spec
         depth = int(round(spec.max_range_m * 1000.0))
-        batch = blank_batch(rows, fragment_steps, spec.height, spec.width, spec.history,
-                            depth, memory=self.net.memory)
+        # through the wire and back, as the trainer's batches come: their decoded arrays are
+        # part of the peak an update holds
+        batch = TrajectoryBatch.from_bytes(blank_batch(
+            rows, fragment_steps, spec.height, spec.width, spec.history, depth,
+            memory=self.net.memory).to_bytes())
         saved = copy.deepcopy((self.net.state_dict(), self.optimizer.state_dict()))
         generator, version, agent_steps = self.generator.get_state(), self.version, \
             self.agent_steps
