@@ -15,7 +15,7 @@ holds what the first stage reached.
 
 from __future__ import annotations
 
-import json
+import itertools
 import statistics
 import sys
 from pathlib import Path
@@ -33,33 +33,24 @@ HEADER = ["run", "stage", "updates", "resident MiB: first / min / max / last",
 
 def stages(run_dir: Path) -> list[dict]:
     """One summary per curriculum stage of the run's training rows that carry ``proc/*``."""
-    rows = []
-    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except ValueError:
-            continue
-        if not row.get("eval_only") and "proc/rss_mb" in row:
-            rows.append(row)
+    from learner.rundir import RunDir  # its reader skips a killed run's torn last line
+
+    rows = [r for r in RunDir(run_dir).read_metrics()
+            if not r.get("eval_only") and "proc/rss_mb" in r]
     if not rows:
         raise SystemExit(f"{run_dir}/metrics.jsonl: no training row has proc/rss_mb (the "
                          "learner writes it since actors.memory.ProcessCounters)")
-    out: list[dict] = []
-    for row in rows:
-        stage = int(row.get("curriculum/stage", 0))
-        if not out or out[-1]["stage"] != stage:
-            out.append({"stage": stage, "rows": []})
-        out[-1]["rows"].append(row)
-    for s in out:
-        rss = [r["proc/rss_mb"] for r in s["rows"]]
-        falls = [(rss[i - 1] - rss[i], s["rows"][i]["update"]) for i in range(1, len(rss))]
-        user = sum(r["proc/cpu_user_s"] for r in s["rows"])
-        sys_ = sum(r["proc/cpu_sys_s"] for r in s["rows"])
-        s.update(updates=len(rss), first=rss[0], min=min(rss), max=max(rss), last=rss[-1],
-                 fall=max(falls, default=(0.0, None)),
-                 sys_pct=100.0 * sys_ / max(user + sys_, 1e-9),
-                 faults=statistics.median(r["proc/page_faults"] for r in s["rows"]))
-        del s["rows"]
+    out = []
+    for stage, group in itertools.groupby(rows, key=lambda r: int(r.get("curriculum/stage", 0))):
+        part = list(group)
+        rss = [r["proc/rss_mb"] for r in part]
+        falls = [(rss[i - 1] - rss[i], part[i]["update"]) for i in range(1, len(rss))]
+        user = sum(r["proc/cpu_user_s"] for r in part)
+        sys_ = sum(r["proc/cpu_sys_s"] for r in part)
+        out.append({"stage": stage, "updates": len(rss), "first": rss[0], "min": min(rss),
+                    "max": max(rss), "last": rss[-1], "fall": max(falls, default=(0.0, None)),
+                    "sys_pct": 100.0 * sys_ / max(user + sys_, 1e-9),
+                    "faults": statistics.median(r["proc/page_faults"] for r in part)})
     return out
 
 

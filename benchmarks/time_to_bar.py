@@ -28,14 +28,11 @@ def first_at_bar(run_dir: Path) -> dict | None:
     from evaluation.select import STRESS, misses
     from evaluation.suite import load_suite
     from learner import config as C
+    from learner.rundir import RunDir
 
     cfg = C.load(run_dir / "config.toml")
     groups = {s.label: s.group for s in load_suite(cfg.run.eval_suite).scenes}
-    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except ValueError:
-            continue
+    for row in RunDir(run_dir).read_metrics():
         if "eval/score" not in row:
             continue
         scenes = {x: {"group": g, "success_rate": row.get(f"eval/{x}/success_rate"),
