@@ -90,9 +90,10 @@ class Learner:
         version and counters are as before.
 
         Run once at the start with the largest update a run can produce
-        (:func:`learner.trainer.max_update_rows`), it takes the heap to its peak before
-        training, so resident memory does not grow when a later stage's updates are larger.
-        Returns the warm-up update's diagnostics."""
+        (:func:`learner.trainer.max_update_rows`), it takes the heap towards its peak before
+        training. Not all the way: a default run still grows at its second stage's largest
+        updates (1,438 -> 1,921 MiB; ``BENCHMARKS.md``, "Learner resources by curriculum
+        stage"). Returns the warm-up update's diagnostics."""
         from actors.batch import TrajectoryBatch, blank_batch
 
         spec = self.depth_spec
